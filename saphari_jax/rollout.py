@@ -10,7 +10,7 @@ call site (`batched_rollout`). The engine is generic over three small protocols:
 Timing convention of one step i (i = 0 .. N-1), dt = control period:
     obs_i = env.observe(state_i)
     action_i = policy.act(params, pstate, i, obs_i)
-    state_{i+1} = env.step(state_i, action_i.command)   # physics substeps inside
+    state_{i+1} = env.step(state_i, action_i)   # physics substeps inside
     q_i, metrics_i = cost.step(cost_params, obs_{i+1}, action_i)
 and after the scan phi = cost.terminal(cost_params, obs_N). Only the per-step scalars
 (q, ctrl, metrics) and, when asked for, the trace leave the device.
@@ -29,8 +29,10 @@ class Obs(NamedTuple):
 
     x: jax.Array  # (m,) m, end-effector position
     xd: jax.Array  # (m,) m/s, end-effector velocity
-    xdd: jax.Array  # (m,) m/s^2, end-effector acceleration (last control period)
+    xdd: jax.Array  # (m,) m/s^2, acceleration over the last control period; envs return
+    # zeros and the engine fills it in as (xd_{i+1} - xd_i) / dt, the same for every env
     f_ext: jax.Array  # (m,) N, external (contact) force acting on the end-effector
+    t: Any = None  # () s, time at this observation; filled in by the engine
 
 
 class Action(NamedTuple):
@@ -39,6 +41,8 @@ class Action(NamedTuple):
     x_d: jax.Array  # (m,) m, desired position x_d(t), eq. (12)
     k: jax.Array  # (m, m) N/m, stiffness K(t), eq. (13)
     command: jax.Array  # (m,) N, impedance command K (x_d - x) - kappa_v xd, eq. (11)
+    kappa_v: jax.Array  # () N s/m, damping; lets an env re-evaluate the impedance law
+    # K (x_d - x) - kappa_v xd at its physics rate (substeps) as a real 1 kHz controller does
 
 
 class Env(NamedTuple):
@@ -51,7 +55,9 @@ class Env(NamedTuple):
       n_steps: N, control steps per rollout (static).
       reset: key -> initial state.
       observe: state -> `Obs`.
-      step: (state, command (m,) N) -> state one control period later.
+      step: (state, action: Action) -> state one control period later. A simple env
+        applies `action.command`; a physics env may re-evaluate the impedance law
+        from (x_d, k, kappa_v) at every substep.
       bound: m, a rollout whose |x| exceeds this (or turns non-finite) has diverged.
     """
 
@@ -61,7 +67,7 @@ class Env(NamedTuple):
     n_steps: int
     reset: Callable[[jax.Array], Any]
     observe: Callable[[Any], Obs]
-    step: Callable[[Any, jax.Array], Any]
+    step: Callable[[Any, "Action"], Any]
     bound: float = 10.0
 
 
@@ -136,8 +142,10 @@ def rollout(
     def body(carry, i):
         state, pstate, obs, bad = carry
         action, pstate = policy.act(policy_params, pstate, i, obs)
-        state = env.step(state, action.command)
+        state = env.step(state, action)
         obs_next = env.observe(state)
+        t_next = (i + 1).astype(obs_next.x.dtype) * env.dt
+        obs_next = obs_next._replace(xdd=(obs_next.xd - obs.xd) / env.dt, t=t_next)
         q, metrics = cost.step(cost_params, obs_next, action)
         ctrl = 0.5 * action.command @ r_weight @ action.command  # Eq. (14)
         finite = jnp.all(jnp.isfinite(obs_next.x)) & jnp.all(jnp.isfinite(obs_next.xd))
@@ -146,6 +154,7 @@ def rollout(
         return (state, pstate, obs_next, bad), out
 
     obs0 = env.observe(state0)
+    obs0 = obs0._replace(xdd=jnp.zeros_like(obs0.x), t=jnp.zeros((), obs0.x.dtype))
     carry0 = (state0, pstate0, obs0, jnp.asarray(False))
     (_, _, obs_n, bad), (q, ctrl, metrics, tr) = jax.lax.scan(
         body, carry0, jnp.arange(env.n_steps)

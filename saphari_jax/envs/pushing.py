@@ -1,0 +1,232 @@
+"""MJX object pushing (SAPHARI D6.2.1 Sec. 2.4): a pusher drives a box along a table.
+
+The end-effector is a horizontal capsule (a flat, line-contact face along x1) on three
+world-aligned slide joints. Each control step (dt = 10 ms, 100 Hz) runs `n_substeps`
+MJX physics steps (default 5 -> 2 ms, 500 Hz); the Cartesian impedance law
+
+    F = K (x_d - x) - kappa_v xdot + m_pusher g e_3          # Eq. (11) + gravity comp.
+
+is re-evaluated from the current state at every substep (as the robot's 1 kHz
+impedance controller does) and applied as `qfrc_applied` on the three slide dofs.
+Because the dofs are world-aligned translations with no limits, the constraint force
+on them (`qfrc_constraint`) is exactly the total contact force acting ON the pusher in
+world frame; `Obs.f_ext` is its mean over the substeps of the last control step
+(pushing the box in +x2 gives f_ext[1] < 0).
+
+Precision: MJX follows `jax_enable_x64`. The default is float64, which the caller must
+enable (`enable_precision(config)` or `jax.config.update("jax_enable_x64", True)`)
+before `make_env`; float32 works with x64 off. `make_env` refuses a mismatch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from saphari_jax.rollout import Action, Env, Obs
+
+X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
+X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the seed
+ASSET = "pushing.xml"
+
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_PRECISIONS = ("float32", "float64")
+
+
+@dataclasses.dataclass(frozen=True)
+class PushingConfig:
+    """Scene, rates and solver of the pushing task.
+
+    The defaults are chosen from measurements (benchmarks/probe_pushing.py): with
+    K = 400 N/m and kappa_v = 40 N s/m the pusher stalls ~0.4 s at first contact while
+    the spring builds the 15.7 N needed to slide the box, overshoots to ~0.15 m/s, and
+    then chatters around 0.1 m/s (std ~0.015 m/s), yet moves the box ~0.37 m.
+    """
+
+    box_mass: float = 2.0  # kg, (0, 50]; the 0.1 m cube's inertia scales with it
+    box_friction: float = 0.8  # sliding friction of box-table and pusher-box, (0, 2]
+    pusher_mass: float = 1.0  # kg, (0, 50]; apparent end-effector mass
+    kappa_v: float = 40.0  # N s/m, [0, 1000]; default damping for policies (not used by step)
+    dt: float = 0.01  # s, control period (100 Hz), (0, 0.1]
+    n_substeps: int = 5  # physics steps per control step (5 -> 2 ms, 500 Hz), [1, 100]
+    duration: float = 10.0  # s, rollout length; n_steps = round(duration / dt), (0, 100]
+    solver: str = "newton"  # "newton" or "cg"
+    iterations: int = 4  # constraint solver iterations, [1, 100]
+    ls_iterations: int = 8  # line-search iterations, [1, 100]
+    tolerance: float = 1e-6  # solver early-exit tolerance, [0, 1)
+    cone: str = "elliptic"  # "elliptic" or "pyramidal" friction cone
+    precision: str = "float64"  # "float32" or "float64" (the caller must enable x64)
+    bound: float = 5.0  # m, |x| beyond this counts as diverged, (0, 100]
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def timestep(self) -> float:
+        return self.dt / self.n_substeps  # s, physics step
+
+    def validate(self) -> "PushingConfig":
+        """Raises ValueError naming the first field out of its allowed range."""
+
+        def check(name, ok, allowed):
+            if not ok:
+                raise ValueError(
+                    f"PushingConfig.{name} = {getattr(self, name)!r} is out of range; allowed: {allowed}"
+                )
+
+        def num(name, lo, hi, lo_open=True):
+            v = getattr(self, name)
+            good = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+            good = good and (v > lo if lo_open else v >= lo) and v <= hi
+            check(name, good, f"{'(' if lo_open else '['}{lo}, {hi}]")
+
+        def integer(name, lo, hi):
+            v = getattr(self, name)
+            check(name, isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"integer in [{lo}, {hi}]")
+
+        num("box_mass", 0, 50)
+        num("box_friction", 0, 2)
+        num("pusher_mass", 0, 50)
+        num("kappa_v", 0, 1000, lo_open=False)
+        num("dt", 0, 0.1)
+        integer("n_substeps", 1, 100)
+        num("duration", 0, 100)
+        check("duration", self.n_steps >= 1, "at least one control period dt")
+        check("solver", self.solver in _SOLVERS, sorted(_SOLVERS))
+        integer("iterations", 1, 100)
+        integer("ls_iterations", 1, 100)
+        v = self.tolerance
+        check("tolerance", isinstance(v, (int, float)) and 0 <= v < 1, "[0, 1)")
+        check("cone", self.cone in _CONES, sorted(_CONES))
+        check("precision", self.precision in _PRECISIONS, list(_PRECISIONS))
+        num("bound", 0, 100)
+        return self
+
+
+class PushState(NamedTuple):
+    """Physics state of one rollout."""
+
+    data: mjx.Data  # MJX state (box free joint first, then the pusher's 3 slides)
+    f_ext: jax.Array  # (3,) N, mean contact force on the pusher over the last control step
+
+
+def asset_path() -> Path:
+    """Path of the shipped MJCF scene."""
+    return Path(str(importlib.resources.files("saphari_jax.envs") / "assets" / ASSET))
+
+
+def enable_precision(config: PushingConfig) -> None:
+    """Sets jax_enable_x64 to match `config.precision` (call before building the env)."""
+    jax.config.update("jax_enable_x64", config.validate().precision == "float64")
+
+
+def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = None) -> mujoco.MjModel:
+    """Loads the scene and applies `config` (masses, friction, timestep, solver).
+
+    Args:
+      config: the task config.
+      path: MJCF file; defaults to the shipped `assets/pushing.xml`.
+    """
+    config.validate()
+    path = Path(path) if path is not None else asset_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"pushing scene asset not found: {path}")
+    m = mujoco.MjModel.from_xml_path(str(path))
+    box, pusher = m.body("box").id, m.body("pusher").id
+    side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m, box edge lengths
+    m.body_mass[box] = config.box_mass
+    m.body_inertia[box] = config.box_mass / 12.0 * (side[[1, 0, 0]] ** 2 + side[[2, 2, 1]] ** 2)
+    m.body_mass[pusher] = config.pusher_mass
+    # MuJoCo takes the larger of two geoms' frictions: give all three the same value.
+    for g in ("box", "table", "pusher"):
+        m.geom_friction[m.geom(g).id, 0] = config.box_friction
+    m.opt.timestep = config.timestep
+    m.opt.solver = _SOLVERS[config.solver]
+    m.opt.iterations = config.iterations
+    m.opt.ls_iterations = config.ls_iterations
+    m.opt.tolerance = config.tolerance
+    m.opt.cone = _CONES[config.cone]
+    return m
+
+
+def pusher_indices(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos indices, dof indices) of the pusher's x1, x2, x3 slides."""
+    j = [m.joint(f"pusher_x{i}").id for i in (1, 2, 3)]
+    return np.asarray(m.jnt_qposadr[j]), np.asarray(m.jnt_dofadr[j])
+
+
+def make_env(config: PushingConfig = PushingConfig()) -> Env:
+    """Builds the MJX pushing task as a `saphari_jax.rollout.Env` (m = 3).
+
+    `step(state, action)` uses `action.x_d`, `action.k` and `action.kappa_v` and ignores
+    `action.command` (which it re-evaluates at every substep).
+    """
+    config.validate()
+    x64 = bool(jax.config.jax_enable_x64)
+    if (config.precision == "float64") != x64:
+        raise ValueError(
+            f"PushingConfig.precision = {config.precision!r} but jax_enable_x64 = {x64}; "
+            "call saphari_jax.envs.pushing.enable_precision(config) before make_env"
+        )
+    m = mj_model(config)
+    qadr, dadr = pusher_indices(m)
+    x0 = jnp.asarray(m.body_pos[m.body("pusher").id])  # (3,) m, pusher position at qpos = 0
+    gcomp = jnp.asarray([0.0, 0.0, config.pusher_mass * -m.opt.gravity[2]])  # (3,) N
+    mx = mjx.put_model(m)
+    data0 = mjx.forward(mx, mjx.make_data(mx))  # make_data keeps scan-carry dtypes stable
+    dtype = data0.qpos.dtype
+    state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
+    n_sub = config.n_substeps
+    qadr, dadr = jnp.asarray(qadr), jnp.asarray(dadr)
+
+    def reset(key: jax.Array) -> PushState:
+        del key  # deterministic start
+        return state0
+
+    def observe(state: PushState) -> Obs:
+        d = state.data
+        return Obs(
+            x=x0 + d.qpos[qadr],
+            xd=d.qvel[dadr],
+            xdd=jnp.zeros(3, dtype),
+            f_ext=state.f_ext,
+        )
+
+    def step(state: PushState, action: Action) -> PushState:
+        x_d = jnp.asarray(action.x_d, dtype)
+        k = jnp.asarray(action.k, dtype)
+        kappa_v = jnp.asarray(action.kappa_v, dtype)
+
+        def substep(carry, _):
+            d, f_sum = carry
+            x, xd = x0 + d.qpos[qadr], d.qvel[dadr]
+            force = k @ (x_d - x) - kappa_v * xd + gcomp  # Eq. (11) + gravity compensation
+            d = d.replace(qfrc_applied=d.qfrc_applied.at[dadr].set(force))
+            d = mjx.step(mx, d)
+            return (d, f_sum + d.qfrc_constraint[dadr]), None
+
+        (d, f_sum), _ = jax.lax.scan(
+            substep, (state.data, jnp.zeros(3, dtype)), None, length=n_sub
+        )
+        return PushState(data=d, f_ext=f_sum / n_sub)
+
+    return Env(
+        name="pushing",
+        m=3,
+        dt=config.dt,
+        n_steps=config.n_steps,
+        reset=reset,
+        observe=observe,
+        step=step,
+        bound=config.bound,
+    )

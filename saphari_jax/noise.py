@@ -1,0 +1,63 @@
+"""Exploration noise for C-PI2: Gaussian attractor noise and symmetric PSD stiffness noise.
+
+Two stiffness noise models (`NOISE_MODELS`):
+
+* "psd" (the seed's, default): eps^P = s / sqrt(2m) G G^T with G ~ N(0, 1)^(m x m), a
+  scaled Wishart draw, so that the diagonal entries have standard deviation s. Every
+  sample is symmetric PSD, so theta^P + eps^P stays PSD, but its mean is
+  s sqrt(m/2) I > 0: this model can only ever raise stiffness.
+* "sym_proj": eps^P = s (G + G^T) / 2 (symmetric, zero mean, diagonal std s), and the
+  perturbed matrix is projected onto the PSD cone, eps^P := proj(theta^P + eps^P) -
+  theta^P. It can lower stiffness as well as raise it; every executed K(t) stays
+  symmetric PSD and, because C-PI2's update is a convex combination of executed
+  parameters, so does theta^P.
+
+The standard deviation of stiffness noise for basis j is `p_factor * p_scale_j`, with
+`p_scale_j` the mean eigenvalue of the initial theta^P_j (the seed: 2 % of the initial
+stiffness). Both standard deviations decay as decay^n_updates.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+NOISE_MODELS = ("psd", "sym_proj")
+
+
+def psd_project(k: jax.Array, floor: float = 0.0) -> jax.Array:
+    """Nearest symmetric matrix with eigenvalues >= floor (Frobenius norm): (..., m, m)."""
+    ks = 0.5 * (k + jnp.swapaxes(k, -1, -2))
+    lam, vec = jnp.linalg.eigh(ks)
+    lam = jnp.maximum(lam, floor)
+    out = jnp.einsum("...ab,...b,...cb->...ac", vec, lam, vec)
+    return 0.5 * (out + jnp.swapaxes(out, -1, -2))
+
+
+def sample_x(key: jax.Array, shape: tuple, xi_x: jax.Array, dtype=None) -> jax.Array:
+    """eps^X ~ N(0, xi_x^2 I), shape (..., p, m) in m, eq. (12)."""
+    return xi_x * jax.random.normal(key, shape, dtype=dtype)  # Eq. (12)
+
+
+def sample_p(key: jax.Array, theta_p: jax.Array, std: jax.Array, model: str, n_time: int) -> jax.Array:
+    """Stiffness noise eps^P for one rollout, eq. (13).
+
+    Args:
+      key: PRNG key.
+      theta_p: (p, m, m) N/m, current stiffness parameters (symmetric PSD).
+      std: (p,) N/m, standard deviation of the diagonal entries per basis function.
+      model: one of NOISE_MODELS.
+      n_time: T, 1 (constant over the rollout) or N (redrawn each step).
+
+    Returns:
+      (T, p, m, m) N/m symmetric perturbations with theta_p + eps PSD.
+    """
+    p, m, _ = theta_p.shape
+    g = jax.random.normal(key, (n_time, p, m, m), dtype=theta_p.dtype)
+    s = std[None, :, None, None]
+    if model == "psd":
+        return s / jnp.sqrt(2.0 * m) * (g @ jnp.swapaxes(g, -1, -2))
+    if model == "sym_proj":
+        eps = s * 0.5 * (g + jnp.swapaxes(g, -1, -2))
+        return psd_project(theta_p[None] + eps) - theta_p[None]
+    raise ValueError(f"noise model {model!r} unknown; allowed: {NOISE_MODELS}")
