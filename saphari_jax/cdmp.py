@@ -98,7 +98,8 @@ def validate_params(params: CDMPParams, n_basis: int | None = None, m: int | Non
     if (n_basis is not None and p_ != n_basis) or (m is not None and m_ != m):
         raise ValueError(f"CDMPParams.theta_x: shape {tx.shape}, expected ({n_basis}, {m})")
     if tp.shape != (p_, m_, m_):
-        raise ValueError(f"CDMPParams.theta_p: shape {tp.shape}, expected ({p_}, {m_}, {m_})")
+        raise ValueError(f"CDMPParams.theta_p: shape {tp.shape} does not match CDMPParams.theta_x "
+                         f"shape {tx.shape}; expected ({p_}, {m_}, {m_})")
     if kv.shape != () or kv < 0:
         raise ValueError(f"CDMPParams.kappa_v: {kv!r}; expected a scalar >= 0 N s/m")
     scale = max(1.0, float(np.max(np.abs(tp))))

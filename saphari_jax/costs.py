@@ -33,9 +33,11 @@ def stiffness_eigenvalues(k: jax.Array) -> jax.Array:
     return jnp.linalg.eigvalsh(0.5 * (k + jnp.swapaxes(k, -1, -2)))
 
 
-def safe_norm(v: jax.Array, eps: float = 1e-12) -> jax.Array:
-    """||v|| with a finite gradient at v = 0."""
-    return jnp.sqrt(jnp.sum(v * v, axis=-1) + eps) - jnp.sqrt(eps)
+def safe_norm(v: jax.Array) -> jax.Array:
+    """||v|| over the last axis, exact, with a zero (not NaN) gradient at v = 0."""
+    sq = jnp.sum(v * v, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
 class PushingWeights(NamedTuple):

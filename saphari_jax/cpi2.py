@@ -209,6 +209,8 @@ def cpi2(
         if _is_concrete((theta, hyp)):
             validate_params(theta, n_basis=p)
             validate_hyper(hyp)
+        # exact symmetry from here on (validation tolerates rounding-level asymmetry)
+        theta = theta._replace(theta_p=0.5 * (theta.theta_p + jnp.swapaxes(theta.theta_p, -1, -2)))
         m = theta.theta_x.shape[-1]
         dt = theta.theta_x.dtype
         p_scale = jnp.trace(theta.theta_p, axis1=-2, axis2=-1) / m
