@@ -1,1 +1,28 @@
-"""saphari_jax: DS modulation, correlated DMPs and C-PI2 in JAX + MuJoCo MJX."""
+"""saphari_jax: DS modulation, correlated DMPs and C-PI2 in JAX + MuJoCo MJX.
+
+The functional API, re-exported here; see each function's docstring for shapes and units.
+"""
+
+from saphari_jax.basis import Basis, canonical_phase, make_basis, phase_to_time
+from saphari_jax.cdmp import (CDMPParams, cdmp_policy, command, command_eq6, desired_path,
+                              desired_position, stiffness, validate_params)
+from saphari_jax.costs import (PushingWeights, path_cost, pushing_cost, pushing_weights,
+                               stiffness_eigenvalues)
+from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper, probabilities,
+                              temporal_weights, validate_hyper)
+from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
+from saphari_jax.learn import UpdateInfo, make_update, policy_cost
+from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
+from saphari_jax.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, Trace,
+                                 batched_rollout, rollout)
+
+__all__ = [
+    "Action", "Basis", "CDMPParams", "CPI2", "CPI2Hyper", "CPI2Info", "CPI2State", "Cost", "Env",
+    "NOISE_MODELS", "Obs", "Policy", "PushingWeights", "RolloutResult", "Trace", "UpdateInfo",
+    "batched_rollout", "canonical_phase", "cdmp_policy", "command", "command_eq6", "cpi2",
+    "desired_path", "desired_position", "fit_cdmp", "hyper", "make_basis", "make_update",
+    "min_jerk", "path_cost", "phase_to_time", "policy_cost", "probabilities", "psd_project",
+    "pushing_cost", "pushing_weights", "rollout", "sample_p", "sample_x", "stiffness",
+    "stiffness_eigenvalues", "synthetic_demos", "temporal_weights", "validate_hyper",
+    "validate_params",
+]
