@@ -42,12 +42,15 @@ def main(args: argparse.Namespace) -> int:
     state = learner.init(theta, hyper(xi_x=0.05, p_factor=0.05, decay=0.98))
     upd = jax.jit(make_update(learner, env, basis, cost))
     c0, _ = policy_cost(env, basis, cost, theta, w, jax.random.key(1))
-    curve = [(0, float(c0))]
+    curve = []  # (rollouts learned from, noise-free cost)
     t0 = time.perf_counter()
     for n, k in enumerate(jax.random.split(jax.random.key(args.seed + 1), args.updates)):
+        before = int(state.n_rollouts)
         state, info = upd(state, w, k)
-        curve.append((int(state.n_rollouts), float(info.eval_cost)))
+        curve.append((before, float(info.eval_cost)))
     wall = time.perf_counter() - t0
+    c_end, _ = policy_cost(env, basis, cost, state.theta, w, jax.random.key(1))
+    curve.append((int(state.n_rollouts), float(c_end)))
     _, res0 = policy_cost(env, basis, cost, theta, w, jax.random.key(1), trace=True)
     _, res1 = policy_cost(env, basis, cost, state.theta, w, jax.random.key(1), trace=True)
     os.makedirs(args.out, exist_ok=True)

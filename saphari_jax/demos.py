@@ -71,7 +71,7 @@ def synthetic_demos(
         del k4
         return path + lateral + bell[:, None] * tremor
 
-    return jax.vmap(one)(jax.random.split(key, n_demos))
+    return jax.jit(jax.vmap(one))(jax.random.split(key, n_demos))  # jit: eager dispatch is slow
 
 
 def fit_cdmp(

@@ -23,7 +23,8 @@ class UpdateInfo(NamedTuple):
     cpi2: CPI2Info  # the learner's diagnostics
     diverged: jax.Array  # (K - sigma,) bool, new rollouts that diverged
     metrics: dict  # name -> (K - sigma, ...) time-averaged metrics of the new rollouts
-    eval_cost: jax.Array  # () total cost S(tau_0) of the noise-free policy after the update
+    eval_cost: jax.Array  # () S(tau_0) of the noise-free policy the new rollouts explored
+    # around (theta before this update; NaN when evaluate=False)
     eval_metrics: dict  # name -> (...) its time-averaged metrics
 
 
@@ -32,8 +33,12 @@ def policy_cost(env: Env, basis: Basis, cost: Cost, theta: CDMPParams, cost_para
     """Runs the noise-free CDMP `theta` (p, ...) once; returns (total cost, RolloutResult)."""
     params = CDMPParams(theta.theta_x[None], theta.theta_p[None], theta.kappa_v)
     res = rollout(env, cdmp_policy(basis), cost, params, cost_params, key, trace=trace)
-    total = res.phi + jnp.sum(res.q) + jnp.sum(res.ctrl[1:])  # S(tau_0), eq. (15)
-    return total, res
+    return total_cost(res), res
+
+
+def total_cost(res) -> jax.Array:
+    """S(tau_0) = phi + sum_i q_i + sum_{i>=1} ctrl_i of a rollout, eq. (15)."""
+    return res.phi + jnp.sum(res.q, axis=-1) + jnp.sum(res.ctrl[..., 1:], axis=-1)
 
 
 def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: bool = True):
@@ -44,26 +49,39 @@ def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: boo
       env: the task; its n_steps must equal the basis' N.
       basis: the CDMP's temporal basis.
       cost: the task cost; `cost_params` is passed at call time (sweepable arrays).
-      evaluate: also run the noise-free policy after the update (one extra rollout per
-        update) for an honest learning curve.
+      evaluate: also run the noise-free policy (theta before the update) as one more
+        rollout in the same batch, for an honest learning curve. Sharing the batch keeps
+        one copy of the physics in the compiled graph.
     """
     if env.n_steps != basis.h.shape[0]:
         raise ValueError(f"make_update: env.n_steps={env.n_steps} != basis N={basis.h.shape[0]}")
     policy = cdmp_policy(basis)
     roll = jax.vmap(lambda pp, cp, k: rollout(env, policy, cost, pp, cp, k), in_axes=(0, None, 0))
+    n_new = learner.n_new
 
     def update(state: CPI2State, cost_params: Any, key: jax.Array):
-        k_ask, k_roll, k_eval = jax.random.split(key, 3)
+        k_ask, k_roll = jax.random.split(key)
+        theta = state.theta
         params, state = learner.ask(k_ask, state)
-        res = roll(params, cost_params, jax.random.split(k_roll, learner.n_new))
-        state, info = learner.tell(state, params, res.q, res.ctrl, res.phi)
-        metrics = {k: jnp.mean(v, axis=1) for k, v in res.metrics.items()}
+        batch = params
         if evaluate:
-            ev_cost, ev = policy_cost(env, basis, cost, state.theta, cost_params, k_eval)
+            t_dim = params.theta_x.shape[1]
+            mean = CDMPParams(
+                jnp.broadcast_to(theta.theta_x, (1, t_dim) + theta.theta_x.shape),
+                jnp.broadcast_to(theta.theta_p, (1, t_dim) + theta.theta_p.shape),
+                theta.kappa_v[None])
+            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), params, mean)
+        res = roll(batch, cost_params, jax.random.split(k_roll, n_new + int(evaluate)))
+        new = jax.tree.map(lambda a: a[:n_new], res)
+        state, info = learner.tell(state, params, new.q, new.ctrl, new.phi)
+        metrics = {k: jnp.mean(v, axis=1) for k, v in new.metrics.items()}
+        if evaluate:
+            ev = jax.tree.map(lambda a: a[n_new], res)
+            ev_cost = total_cost(ev)
             ev_metrics = {k: jnp.mean(v, axis=0) for k, v in ev.metrics.items()}
         else:
             ev_cost, ev_metrics = jnp.asarray(jnp.nan), {}
-        return state, UpdateInfo(cpi2=info, diverged=res.diverged, metrics=metrics,
+        return state, UpdateInfo(cpi2=info, diverged=new.diverged, metrics=metrics,
                                  eval_cost=ev_cost, eval_metrics=ev_metrics)
 
     return update

@@ -1,0 +1,317 @@
+"""`saphari-jax push`: the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4).
+
+Per seed: a synthetic demonstration made without the box initialises the CDMP (p = 10
+Gaussians, Sigma^T = 0.3 s^2 over 10 s, kappa = 400 N/m); C-PI2 then learns attractors
+and full stiffness from 150 rollouts (K = 10, sigma = 5 reused, decay 0.99,
+xi_x = 0.01 m, stiffness noise 2 %) under the cost of eqs. (22)-(24). All seeds run
+side by side as one batched call per update.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import time
+
+import numpy as np
+
+from experiments import runner
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """The embedded default config: the seed's settings (Sec. 2.4) where it gives them."""
+
+    seeds: tuple = (0, 1, 2, 3, 4)  # one whole learner per seed (demo, noise)
+    total_rollouts: int = 150  # rollouts per learner; K + k (K - sigma) for an integer k
+    n_rollouts: int = 10  # K
+    n_reuse: int = 5  # sigma
+    xi_x: float = 0.01  # m, attractor exploration std
+    p_factor: float = 0.02  # stiffness exploration std / initial stiffness
+    decay: float = 0.99  # per-update noise decay
+    h_lambda: float = 10.0  # sensitivity regulation (the seed does not give it; PI2's 10)
+    noise_model: str = "psd"  # "psd" (the seed's) or "sym_proj"
+    per_step_noise: bool = False  # the seed holds noise constant over a rollout
+    n_basis: int = 10  # p
+    basis_variance: float = 0.3  # s^2, Sigma^T
+    kappa_init: float = 400.0  # N/m, initial stiffness (single demonstration)
+    kappa_v: float = 40.0  # N s/m, damping
+    demo_t_start: float = 0.5  # s, demonstration starts moving
+    demo_t_move: float = 4.5  # s, demonstration reach duration (about 0.1 m/s over 0.44 m)
+    w_acc: float = 1e3
+    w_gain: float = 5.0
+    w_ext: float = 8e3
+    w_vel: float = 7e5
+    w_move: float = 5e4
+    w_goal: float = 5e5
+    v_target: float = 0.1  # m/s in x2
+    physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig overrides
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PushConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"push config: unknown key(s) {unknown}; allowed: {sorted(names)}")
+        d = dict(d)
+        if "seeds" in d:
+            d["seeds"] = tuple(int(s) for s in d["seeds"])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["seeds"] = list(self.seeds)
+        return d
+
+    def validate(self) -> "PushConfig":
+        def bad(name, allowed):
+            raise ValueError(f"push config: {name}={getattr(self, name)!r} out of range; allowed: {allowed}")
+
+        if len(self.seeds) < 1:
+            bad("seeds", "a non-empty list of ints")
+        if not (isinstance(self.n_rollouts, int) and self.n_rollouts >= 2):
+            bad("n_rollouts", "an int >= 2")
+        if not (isinstance(self.n_reuse, int) and 0 <= self.n_reuse <= self.n_rollouts // 2):
+            bad("n_reuse", f"an int in [0, n_rollouts/2 = {self.n_rollouts // 2}]")
+        new = self.n_rollouts - self.n_reuse
+        if (self.total_rollouts < self.n_rollouts or (self.total_rollouts - self.n_rollouts) % new
+                or self.n_rollouts % new):
+            bad("total_rollouts", f"K + k (K - sigma) >= K = {self.n_rollouts}, with K a multiple of K - sigma = {new}")
+        for name, lo, hi in (("xi_x", 0, 1), ("p_factor", 0, 1), ("decay", 1e-9, 1), ("h_lambda", 1e-9, 1e3),
+                             ("basis_variance", 1e-6, 100), ("kappa_init", 0, 1e5), ("kappa_v", 0, 1e4),
+                             ("demo_t_start", 0, 100), ("demo_t_move", 1e-3, 100), ("v_target", 0, 10)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and lo <= v <= hi):
+                bad(name, f"a number in [{lo}, {hi}]")
+        for name in ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                bad(name, "a finite number >= 0")
+        if self.noise_model not in ("psd", "sym_proj"):
+            bad("noise_model", ["psd", "sym_proj"])
+        if not (isinstance(self.n_basis, int) and self.n_basis >= 3):
+            bad("n_basis", "an int >= 3")
+        self.physics_config()  # validates the physics overrides
+        return self
+
+    def physics_config(self):
+        from saphari_jax.envs.pushing import PushingConfig
+
+        names = {f.name for f in dataclasses.fields(PushingConfig)}
+        unknown = sorted(set(self.physics) - names)
+        if unknown:
+            raise ValueError(f"push config: unknown physics key(s) {unknown}; allowed: {sorted(names)}")
+        return PushingConfig(**self.physics).validate()
+
+    @property
+    def n_tells(self) -> int:
+        return self.total_rollouts // (self.n_rollouts - self.n_reuse)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="results/push", help="results folder (default: %(default)s)")
+    p.add_argument("--config", help="JSON file of PushConfig fields overriding the embedded defaults")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds (one learner each)")
+    p.add_argument("--rollouts", type=int, help="total rollouts per learner (default 150)")
+    p.add_argument("--noise-model", choices=["psd", "sym_proj"])
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
+
+
+def config_from_args(args) -> PushConfig:
+    d = {}
+    if args.config:
+        with open(args.config) as f:
+            d.update(json.load(f))
+    if args.seeds:
+        d["seeds"] = args.seeds
+    if args.rollouts:
+        d["total_rollouts"] = args.rollouts
+    if args.noise_model:
+        d["noise_model"] = args.noise_model
+    return PushConfig.from_dict(d).validate()
+
+
+def build(cfg: PushConfig):
+    """Env, basis, cost, learner, initial states (S-batched) and cost weights for `cfg`."""
+    import jax
+    import jax.numpy as jnp
+
+    from saphari_jax.basis import make_basis
+    from saphari_jax.costs import pushing_cost, pushing_weights
+    from saphari_jax.cpi2 import cpi2, hyper, validate_hyper
+    from saphari_jax.cdmp import validate_params
+    from saphari_jax.demos import fit_cdmp, synthetic_demos
+    from saphari_jax.envs import pushing
+
+    pcfg = cfg.physics_config()
+    pushing.enable_precision(pcfg)
+    env = pushing.make_env(pcfg)
+    basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
+    learner = cpi2(basis, cfg.n_rollouts, cfg.n_reuse, noise_model=cfg.noise_model,
+                   per_step_noise=cfg.per_step_noise)
+    x0, xg = jnp.asarray(pushing.X_START), jnp.asarray(pushing.X_GOAL)
+    thetas = []
+    for s in cfg.seeds:
+        demo = synthetic_demos(jax.random.key(10_000 + s), basis.t, x0, xg, n_demos=1,
+                               t_start=cfg.demo_t_start, t_move=cfg.demo_t_move)
+        th = fit_cdmp(demo, basis, kappa_init=cfg.kappa_init, kappa_v=cfg.kappa_v)
+        validate_params(th, n_basis=cfg.n_basis, m=3)
+        thetas.append(th)
+    h = hyper(cfg.xi_x, cfg.p_factor, cfg.decay, cfg.h_lambda, dtype=basis.h.dtype)
+    validate_hyper(h)
+    stack = lambda *xs: jnp.stack(xs)  # noqa: E731
+    theta_b = jax.tree.map(stack, *thetas)
+    states = jax.vmap(learner.init, in_axes=(0, None))(theta_b, h)
+    w = pushing_weights(xg, (0.0, cfg.v_target, 0.0), cfg.w_acc, cfg.w_gain, cfg.w_ext, cfg.w_vel,
+                        cfg.w_move, cfg.w_goal, dtype=basis.h.dtype)
+    w_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
+    return env, basis, pushing_cost(), learner, states, theta_b, w_b
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    if args.print_config:
+        print(json.dumps(cfg.to_dict(), indent=1))
+        return 0
+    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+
+
+def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) -> int:
+    """Runs the reproduction and writes every output into `out`."""
+    cfg.validate()
+    resume_from = runner.prepare_folder(out, cfg.to_dict(), resume)  # before any compile
+    os.makedirs(out, exist_ok=True)
+    t_start = time.perf_counter()
+
+    import jax
+
+    jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
+    from saphari_jax.learn import make_update, policy_cost
+
+    env, basis, cost, learner, states, theta0, w = build(cfg)
+    update = make_update(learner, env, basis, cost)
+    labels = [{"seed": s, "noise_model": cfg.noise_model, "xi_x": cfg.xi_x, "p_factor": cfg.p_factor}
+              for s in cfg.seeds]
+    t_build = time.perf_counter() - t_start
+
+    # rollouts = 0 on the learning curve: the initial policies, noise-free
+    evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
+                                                        trace=True)))
+    t0 = time.perf_counter()
+    c_init, res_init = evalf(theta0, w)
+    jax.block_until_ready(c_init)
+    t_eval_first = time.perf_counter() - t0
+
+    states, rows, timing = runner.run_learners(update, states, w, list(cfg.seeds), labels,
+                                               cfg.n_tells, out, cfg.to_dict(), resume_from, progress)
+    t0 = time.perf_counter()
+    c_final, res_final = evalf(states.theta, w)
+    jax.block_until_ready(c_final)
+    t_eval = time.perf_counter() - t0
+    write_outputs(out, cfg, basis, rows, jax.device_get(c_init), jax.device_get(res_init),
+                  jax.device_get(c_final), jax.device_get(res_final),
+                  {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval,
+                   **timing, "total_s": time.perf_counter() - t_start})
+    return 0
+
+
+def _summary(res, c, cfg):
+    """Per-seed scalars of noise-free rollouts (host arrays with a leading S axis)."""
+    return {
+        "cost": np.asarray(c).tolist(),
+        "vel_err": np.mean(res.metrics["vel_err"], axis=1).tolist(),
+        "f_ext_mean": np.mean(res.metrics["f_ext"], axis=1).tolist(),
+        "f_ext_max": np.max(res.metrics["f_ext"], axis=1).tolist(),
+        "k_eig_mean": np.mean(res.metrics["k_eig"], axis=1).tolist(),
+        "diverged": np.asarray(res.diverged).tolist(),
+        "final_x": np.asarray(res.trace.obs.x[:, -1]).tolist(),
+    }
+
+
+def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = len(cfg.seeds)
+    init, final = _summary(r0, c0, cfg), _summary(r1, c1, cfg)
+    # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts
+    n_tells = cfg.n_tells
+    curve = np.full((s, n_tells + 1), np.nan)
+    rolls = np.zeros(n_tells + 1)
+    for r in rows:
+        i = cfg.seeds.index(r["seed"])
+        curve[i, r["tell"] - 1] = r["cost"]
+        rolls[r["tell"] - 1] = r["rollouts"]
+    curve[:, -1], rolls[-1] = c1, cfg.total_rollouts
+    ratio = np.asarray(c0) / np.asarray(c1)
+    metrics = {
+        "config": cfg.to_dict(),
+        "initial": init,
+        "final": final,
+        "cost_ratio_initial_over_final": ratio.tolist(),
+        "cost_ratio_mean": float(np.mean(ratio)),
+        "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
+        "timing_s": timing,
+    }
+    with open(os.path.join(out, "metrics.json"), "w") as f:
+        json.dump(metrics, f, indent=1)
+    with open(os.path.join(out, "updates.csv"), "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        wr.writeheader()
+        wr.writerows(rows)
+    t = np.asarray(basis.t) + float(basis.t[1] - basis.t[0])
+    with open(os.path.join(out, "traces.csv"), "w", newline="") as f:
+        wr = csv.writer(f)
+        head = ["t"]
+        for tag in ("initial", "learned"):
+            head += [f"{tag}_v2", f"{tag}_f_ext"] + [f"{tag}_k_eig_{i}" for i in range(3)]
+        wr.writerow(["seed"] + head)
+        for i, seed in enumerate(cfg.seeds):
+            cols = [t]
+            for res in (r0, r1):
+                cols += [res.trace.obs.xd[i, :, 1], np.linalg.norm(res.trace.obs.f_ext[i], axis=-1)]
+                cols += list(np.asarray(res.metrics["k_eig"][i]).T)
+            for row in np.stack(cols, axis=1):
+                wr.writerow([seed] + [f"{v:.6g}" for v in row])
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    mean, std = np.nanmean(curve, axis=0), np.nanstd(curve, axis=0)
+    for i in range(s):
+        ax.plot(rolls, curve[i], color="0.7", lw=0.8)
+    ax.plot(rolls, mean, "o-", color="C3", label=f"mean over {s} seeds")
+    ax.fill_between(rolls, mean - std, mean + std, color="C3", alpha=0.2, label="± 1 std")
+    ax.set(xlabel="rollouts", ylabel="cost of the noise-free policy", yscale="log",
+           title="C-PI² on pushing: learning curve")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "learning_curve.png"), dpi=110)
+    plt.close(fig)
+
+    for name, fn, ylabel, title in (
+        ("velocity.png", lambda r, i: r.trace.obs.xd[i, :, 1], "x2 velocity [m/s]", "Fig. 3: end-effector velocity"),
+        ("ext_force.png", lambda r, i: np.linalg.norm(r.trace.obs.f_ext[i], axis=-1), "|f_ext| [N]",
+         "Fig. 4: external force"),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(t, fn(r0, 0), color="C0", lw=1, label="initial (demonstration)")
+        ax.plot(t, fn(r1, 0), color="C3", lw=1, label=f"after C-PI² ({cfg.total_rollouts} rollouts)")
+        if name == "velocity.png":
+            ax.axhline(cfg.v_target, color="C2", ls="--", label=f"target {cfg.v_target} m/s")
+        ax.set(xlabel="t [s]", ylabel=ylabel, title=f"{title} (seed {cfg.seeds[0]})")
+        ax.legend(loc="upper right")
+        fig.tight_layout()
+        fig.savefig(os.path.join(out, name), dpi=110)
+        plt.close(fig)
+
+    print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
+          f"{s} seeds); velocity error {np.mean(init['vel_err']):.4f} -> {np.mean(final['vel_err']):.4f} m/s; "
+          f"mean |f_ext| {np.mean(init['f_ext_mean']):.2f} -> {np.mean(final['f_ext_mean']):.2f} N; "
+          f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). "
+          f"Wrote {out}")
