@@ -1,6 +1,6 @@
 """MJX object pushing (SAPHARI D6.2.1 Sec. 2.4): a pusher drives a box along a table.
 
-The end-effector is a horizontal capsule (a flat, line-contact face along x1) on three
+The end-effector is two spheres side by side along x1 (a flat, two-contact face) on three
 world-aligned slide joints. Each control step (dt = 10 ms, 100 Hz) runs `n_substeps`
 MJX physics steps (default 5 -> 2 ms, 500 Hz); the Cartesian impedance law
 
@@ -148,7 +148,7 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     m.body_inertia[box] = config.box_mass / 12.0 * (side[[1, 0, 0]] ** 2 + side[[2, 2, 1]] ** 2)
     m.body_mass[pusher] = config.pusher_mass
     # MuJoCo takes the larger of two geoms' frictions: give all three the same value.
-    for g in ("box", "table", "pusher"):
+    for g in ("box", "table", "pusher", "pusher_b"):
         m.geom_friction[m.geom(g).id, 0] = config.box_friction
     m.opt.timestep = config.timestep
     m.opt.solver = _SOLVERS[config.solver]
@@ -172,7 +172,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     `action.command` (which it re-evaluates at every substep).
     """
     config.validate()
-    x64 = bool(jax.config.jax_enable_x64)
+    x64 = jax.dtypes.canonicalize_dtype(jnp.float64) == jnp.float64  # honours jax.enable_x64()
     if (config.precision == "float64") != x64:
         raise ValueError(
             f"PushingConfig.precision = {config.precision!r} but jax_enable_x64 = {x64}; "
@@ -183,7 +183,9 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     x0 = jnp.asarray(m.body_pos[m.body("pusher").id])  # (3,) m, pusher position at qpos = 0
     gcomp = jnp.asarray([0.0, 0.0, config.pusher_mass * -m.opt.gravity[2]])  # (3,) N
     mx = mjx.put_model(m)
-    data0 = mjx.forward(mx, mjx.make_data(mx))  # make_data keeps scan-carry dtypes stable
+    # make_data keeps scan-carry dtypes stable. No mjx.forward here: step computes it, observe
+    # reads only qpos/qvel, and an eager (or separately jitted) forward costs 10-35 s.
+    data0 = mjx.make_data(mx)
     dtype = data0.qpos.dtype
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps

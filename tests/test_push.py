@@ -1,0 +1,108 @@
+"""The pushing experiment: config errors, the results-folder guard, kill and resume."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from experiments import push, runner
+from saphari_jax import checkpoint
+
+# a small but complete run: 1 seed, 2 s of pushing, 20 rollouts (4 tells)
+TINY = {"seeds": [3], "total_rollouts": 20, "physics": {"duration": 2.0}, "demo_t_move": 1.5}
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="unknown key.*'xi'"):
+        push.PushConfig.from_dict({"xi": 0.1})
+    with pytest.raises(ValueError, match="xi_x"):
+        push.PushConfig.from_dict({"xi_x": -0.1}).validate()
+    with pytest.raises(ValueError, match="decay"):
+        push.PushConfig.from_dict({"decay": float("nan")}).validate()
+    with pytest.raises(ValueError, match="total_rollouts"):
+        push.PushConfig.from_dict({"total_rollouts": 17}).validate()
+    with pytest.raises(ValueError, match="n_reuse"):
+        push.PushConfig.from_dict({"n_reuse": 6}).validate()
+    with pytest.raises(ValueError, match="unknown physics key"):
+        push.PushConfig.from_dict({"physics": {"box_mas": 1.0}}).validate()
+    with pytest.raises(ValueError, match="box_mass"):
+        push.PushConfig.from_dict({"physics": {"box_mass": -1.0}}).validate()
+    with pytest.raises(ValueError, match="seeds"):
+        push.PushConfig.from_dict({"seeds": []}).validate()
+
+
+def test_results_folder_guard(tmp_path):
+    cfg = push.PushConfig.from_dict(TINY).validate().to_dict()
+    other = dict(cfg, xi_x=0.5)
+    checkpoint.save(str(tmp_path / runner.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": runner.config_hash(other), "n_done": 1, "rows": []})
+    before = (tmp_path / runner.CKPT).read_bytes()
+    with pytest.raises(ValueError, match="another run"):
+        runner.prepare_folder(str(tmp_path), cfg, resume=True)
+    checkpoint.save(str(tmp_path / runner.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": runner.config_hash(cfg), "n_done": 1, "rows": []})
+    with pytest.raises(ValueError, match="--resume"):
+        runner.prepare_folder(str(tmp_path), cfg, resume=False)
+    assert runner.prepare_folder(str(tmp_path), cfg, resume=True).endswith(runner.CKPT)
+    assert before != (tmp_path / runner.CKPT).read_bytes()  # only our own writes changed it
+
+
+def test_checkpoint_round_trip_and_mismatch(tmp_path):
+    tree = {"x": np.arange(3.0), "y": (np.ones((2, 2), np.float32), np.int32(4))}
+    path = str(tmp_path / "c.npz")
+    checkpoint.save(path, tree, meta={"k": 1})
+    out, meta = checkpoint.load(path, tree)
+    assert meta == {"k": 1}
+    np.testing.assert_array_equal(out["y"][0], tree["y"][0])
+    with pytest.raises(ValueError, match="shape"):
+        checkpoint.load(path, {"x": np.arange(4.0), "y": tree["y"]})
+
+
+def _read_rows(folder):
+    with open(os.path.join(folder, "updates.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def _cmd(out, cfg_path, *extra):
+    return [sys.executable, "-m", "saphari_jax.cli", "push", "--config", str(cfg_path), "--out",
+            str(out), "--no-progress", *extra]
+
+
+@pytest.mark.slow
+def test_kill_and_resume_loses_nothing(tmp_path):
+    """SIGKILL a run after its second checkpoint; --resume gives the uninterrupted table."""
+    cfg_path = tmp_path / "tiny.json"
+    cfg_path.write_text(json.dumps(TINY))
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    full = tmp_path / "full"
+    subprocess.run(_cmd(full, cfg_path), check=True, env=env, capture_output=True, timeout=900)
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(_cmd(cut, cfg_path), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ckpt = cut / runner.CKPT
+    deadline = time.time() + 600
+    n_done = 0
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists():
+            with np.load(ckpt) as z:
+                n_done = json.loads(bytes(z["__meta__"]).decode())["n_done"]
+            if n_done >= 2:
+                break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert 2 <= n_done < 4, n_done  # killed part-way
+    with pytest.raises(subprocess.CalledProcessError):  # refuses to overwrite without --resume
+        subprocess.run(_cmd(cut, cfg_path), check=True, env=env, capture_output=True, timeout=900)
+    subprocess.run(_cmd(cut, cfg_path, "--resume"), check=True, env=env, capture_output=True,
+                   timeout=900)
+    assert _read_rows(cut) == _read_rows(full)
+    for name in ("learning_curve.png", "velocity.png", "ext_force.png", "metrics.json", "traces.csv"):
+        assert (cut / name).exists()
