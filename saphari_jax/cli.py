@@ -15,6 +15,8 @@ COMMANDS = {
     "toy": ("experiments.toy", "C-PI2 on the contact-free via-point task (pure JAX, seconds)"),
     "push": ("experiments.push", "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
     "modulation": ("experiments.modulation", "DS modulation and the optimal modulated velocity (Fig. 1)"),
+    "sweep": ("experiments.sweep", "sweeps of exploration noise etc.: whole learners side by side, sharded"),
+    "bench": ("benchmarks.bench", "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
 }
 
 
