@@ -14,22 +14,30 @@ recompile) carrying a leading axis K when several obstacles of a kind are combin
 * `PointCloud`: an obstacle known only as points; distance-based modulation from the
   nearest points (Saveriano & Lee 2013/2014, refs. [1], [2]).
 
-Choice of the closed form (eqs. (3)-(5)). With f' = M f + u and g = grad V^T, s = gamma +
-g^T M f (> 0 iff the decrease condition is violated by M f), problem (2) on the obstacle
-surface has n^T M f = lambda_n n^T f = 0, so there n^T f' = 0 <=> n^T u = 0 and the KKT
-system (3) as written (with n^T u = 0) gives u* = -mu P g, P = I - n n^T,
-mu = s / (|g|^2 - (g^T n)^2), i.e. u* = -mu g - delta n with delta = -mu g^T n. Eq. (5) as
-printed, delta = n^T M f - mu g^T n, instead satisfies n^T u = -n^T M f, i.e. n^T f' = 0:
-it is the KKT solution of the stricter problem whose normal constraint n^T f' = 0 holds at
-every p. On the surface both coincide (n^T M f = 0 there); off the surface eq. (5) zeroes
-the whole normal velocity wherever the decrease constraint is active, freezing Gamma and
-making the normal velocity jump when the constraint switches on or off. The default,
-``constraint="tangent_u"``, applies n^T u = 0 at every p (the spec's "n^T u = 0, forall p"):
-u only acts tangentially to the level sets of Gamma, so the normal velocity is exactly that
-of the modulated DS, lambda_n n^T f, which vanishes continuously at the surface; hence
-d Gamma/dt = grad Gamma . M f and M's impenetrability is kept unchanged. It solves (2) as
-posed on the surface and is the minimum-norm correction with an unchanged normal component
-elsewhere. ``constraint="paper_eq5"`` is eq. (5) verbatim (inactive: u = 0 as in eq. (4)).
+Choice of the closed form (eqs. (3)-(5)). Write f' = M f + u, g = grad V^T, s = gamma +
+g^T M f (s > 0 iff M f violates V' <= -gamma) and P_n = I - n n^T. On the obstacle surface
+lambda_n = 0, so n^T M f = 0 and the constraint n^T f' = 0 of (2) is n^T u = 0: the KKT
+system (3) as written gives u* = -mu P_n g, mu = s / (|g|^2 - (g^T n)^2), i.e.
+u* = -mu g - delta n with delta = -mu g^T n. Eq. (5) as printed, delta = n^T M f - mu g^T n,
+gives n^T u = -n^T M f, i.e. n^T f' = 0: it is the KKT solution of a stricter problem whose
+normal constraint holds at every p. Both coincide on the surface (n^T M f = 0 there); off the
+surface eq. (5) cancels the whole normal velocity wherever the decrease constraint is active
+(Gamma frozen, normal velocity jumping when the constraint switches) and (2) itself imposes
+no normal constraint at all. Three closed forms are selectable by `constraint`:
+
+* ``"blended"`` (default): u* = -mu (g - beta (g^T n) n), mu = s+ / (|g|^2 - beta (g^T n)^2),
+  beta = 1 - lambda_n = omega / Gamma^(1/rho) in [0, 1] of the nearest obstacle. This is the
+  minimiser of |u|^2 + beta/(1 - beta) (n^T u)^2 s.t. V' <= -gamma: on the surface (beta = 1)
+  exactly the solution of (2) (n^T u = 0); far from obstacles (beta -> 0) the unconstrained
+  minimum-norm u* = -s g / |g|^2 of (2). n^T u = -mu lambda_n g^T n carries the factor
+  lambda_n, so d Gamma/dt = |grad Gamma| lambda_n (n^T f - mu g^T n) still vanishes
+  linearly as Gamma -> 1 and M's impenetrability is kept. Its denominator is >= lambda_n |g|^2,
+  so it degenerates (grad V parallel to n) only on the surface.
+* ``"tangent_u"``: n^T u = 0 at every p (the spec's "n^T u = 0, forall p", KKT (3) verbatim):
+  the normal velocity stays exactly lambda_n n^T f. Correct on the surface, but the far-away
+  obstacle's normal also constrains u in free space, where the curve g // n makes u diverge;
+  on the seed's example RK4 then jumps across V levels (measured in tests/experiment).
+* ``"paper_eq5"``: eq. (5) verbatim (u = 0 when inactive, eq. (4)).
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ import numpy as np
 _EPS = 1e-12  # floor for norms / divisions that can hit an exact zero
 _GAMMA_EPS = 1e-9  # floor on Gamma - 1 in the multi-obstacle weights (0/0 when two surfaces meet)
 
-CONSTRAINTS = ("tangent_u", "paper_eq5")
+CONSTRAINTS = ("tangent_u", "paper_eq5", "blended")
 
 
 class Obstacle(NamedTuple):
@@ -143,7 +151,7 @@ def stack(obstacles: Sequence[Obstacle]) -> Obstacle:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *obstacles)
 
 
-def gamma_params(gamma1=1.0, a=10.0, b=5.0) -> GammaParams:
+def gamma_params(gamma1=0.5, a=1.0, b=1.0) -> GammaParams:
     """`GammaParams` from scalars (kept as arrays so a sweep never recompiles)."""
     return GammaParams(*(jnp.asarray(v, dtype=float) for v in (gamma1, a, b)))
 
@@ -232,9 +240,8 @@ def validate_obstacles(obstacles: Obstacles, d: int | None = None) -> None:
 def check_outside(obstacles: Obstacles, points, what: str = "start", t: float = 0.0, tol: float = 1e-6) -> None:
     """Host-side: raises ValueError if any point lies inside an obstacle (Gamma < 1 - tol).
 
-    The jitted maths never raises; inside an obstacle lambda_n = 1 - Gamma^(-1/rho) < 0,
-    which reverses the normal velocity instead of pushing out, so starts must be checked
-    here. A point on the surface (Gamma = 1) is allowed: it then slides on the surface.
+    The jitted maths never raises; inside an obstacle Gamma is clamped to 1 (zero normal
+    velocity, see `eigenvalues`), so there is no push-out and starts must be checked here. A point on the surface (Gamma = 1) is allowed: it then slides on the surface.
 
     Args:
       obstacles: obstacle collection.
@@ -357,8 +364,13 @@ def orthonormal_basis(n: jax.Array) -> jax.Array:
 
 
 def eigenvalues(gamma: jax.Array, rho: jax.Array, weight=1.0) -> tuple[jax.Array, jax.Array]:
-    """(lambda_n, lambda_e) of ref. [3]: 1 -/+ weight / |Gamma|^(1/rho)."""
-    r = weight / jnp.maximum(jnp.abs(gamma), _EPS) ** (1.0 / rho)
+    """(lambda_n, lambda_e) of ref. [3]: 1 -/+ weight / Gamma^(1/rho).
+
+    Gamma is clamped at 1: inside an obstacle (reached only by rounding or integration
+    error from the surface) lambda_n = 0 instead of ref. [3]'s negative value, which would
+    turn an outward f into an inward velocity and let the state sink into the obstacle.
+    """
+    r = weight / jnp.maximum(gamma, 1.0) ** (1.0 / rho)
     return 1.0 - r, 1.0 + r
 
 
@@ -478,8 +490,9 @@ def optimal_correction(
     n: jax.Array,
     gam: jax.Array,
     normal_residual: jax.Array | None = None,
-    constraint: str = "tangent_u",
-    eps_deg: float = 1e-6,
+    constraint: str = "blended",
+    eps_deg: float = 1e-2,
+    beta: jax.Array | float = 1.0,
 ):
     """u* of eqs. (4)-(5) given M f, grad V, the unit normal n and gamma(p) (not the p = p_hat case).
 
@@ -490,13 +503,15 @@ def optimal_correction(
       gam: () gamma(p).
       normal_residual: () n^T (mf - v_o), the normal velocity relative to the obstacle that
         ``paper_eq5`` removes; defaults to n^T mf (static obstacle).
-      constraint: "tangent_u" (default, n^T u = 0 at every p, KKT (3)) or "paper_eq5"
-        (eq. (5) verbatim: n^T f' = 0 where active). See the module docstring.
+      constraint: "blended" (default), "tangent_u" (n^T u = 0 at every p, KKT (3)) or
+        "paper_eq5" (eq. (5) verbatim: n^T f' = 0 where active). See the module docstring.
+      beta: () in [0, 1], weight of the normal constraint for "blended" (1 - lambda_n).
       eps_deg: relative floor of the denominator |g|^2 - (g^T n)^2 = |P g|^2. Where grad V
         is (nearly) parallel to n no tangential u can lower V'; the floor turns the exact
-        solution, whose norm s/|P g| diverges there, into a bounded Tikhonov-like one of norm
-        at most s / (sqrt(eps_deg) |g|) pointing along P g (u = 0 exactly on the degenerate
-        set): the decrease constraint is then only met approximately, impenetrability is kept.
+        solution, whose norm s/|P g| diverges there, into a bounded one of norm at most
+        s / (sqrt(eps_deg) |g|) along P g, and below the floor (`degenerate`) the fallback is
+        u = 0, i.e. f' = M f: the decrease constraint is then not met at that point (it
+        cannot be, by any u keeping the normal velocity), impenetrability is kept.
 
     Returns:
       (u, active, s, degenerate).
@@ -505,15 +520,17 @@ def optimal_correction(
         raise ValueError(f"constraint must be one of {CONSTRAINTS} (got {constraint!r})")
     gn = grad_v @ n
     gg = grad_v @ grad_v
-    denom = gg - gn**2  # Eq. (5) denominator, = |P g|^2
+    if constraint != "blended":
+        beta = 1.0
+    denom = gg - beta * gn**2  # Eq. (5) denominator, = |P g|^2 for beta = 1
     floor = eps_deg * gg + _EPS
     degenerate = denom < floor
     denom = jnp.maximum(denom, floor)
     s = gam + grad_v @ mf  # > 0: V' <= -gamma violated by M f
     active = s > 0
-    if constraint == "tangent_u":
-        mu = jnp.maximum(s, 0.0) / denom  # KKT (3) with n^T u = 0
-        delta = -mu * gn
+    if constraint in ("tangent_u", "blended"):
+        mu = jnp.maximum(s, 0.0) / denom  # KKT (3) with n^T u = 0 (beta = 1)
+        delta = -mu * beta * gn
     else:
         r = n @ mf if normal_residual is None else normal_residual
         mu = (s - gn * r) / denom  # Eq. (5)
@@ -521,6 +538,9 @@ def optimal_correction(
         mu = jnp.where(active, mu, 0.0)
         delta = jnp.where(active, delta, 0.0)
     u = -mu * grad_v - delta * n  # Eq. (4), third case
+    # on the degenerate set itself no admissible u lowers V'; rounding of the (almost zero)
+    # projected direction times the floored 1/denom would leak a normal velocity there
+    u = jnp.where(degenerate, 0.0, u)
     return u, active, s, degenerate
 
 
@@ -532,8 +552,8 @@ def optimal_velocity(
     p_hat: jax.Array,
     params: GammaParams,
     t=0.0,
-    constraint: str = "tangent_u",
-    eps_deg: float = 1e-6,
+    constraint: str = "blended",
+    eps_deg: float = 1e-2,
     goal_tol: float = 1e-9,
 ) -> tuple[jax.Array, OptimalInfo]:
     """The optimal modulated velocity f' = M f + u*, eqs. (2)-(5), in closed form.
@@ -546,7 +566,7 @@ def optimal_velocity(
       p_hat: (d,) m, the goal (equilibrium of f).
       params: `GammaParams`.
       t: s, time (moving obstacles).
-      constraint: "tangent_u" (default) or "paper_eq5"; see the module docstring.
+      constraint: "blended" (default), "tangent_u" or "paper_eq5"; see the module docstring.
       eps_deg: degenerate-case floor, see `optimal_correction`.
       goal_tol: m, |p - p_hat| below which p counts as the goal: f' = 0 (Eq. (4), u = -M f).
 
@@ -559,8 +579,10 @@ def optimal_velocity(
     k = jnp.argmin(fr.gamma)  # the obstacle whose surface is nearest decides n
     n = fr.normal[k]
     gam = gamma_fn(p, p_hat, params)
+    w = obstacle_weights(fr.gamma)[k]
+    beta = jnp.clip(1.0 - eigenvalues(fr.gamma[k], fr.rho[k], w)[0], 0.0, 1.0)  # 1 - lambda_n
     u, active, s, degenerate = optimal_correction(
-        mf, grad_v, n, gam, n @ (mf - fr.velocity[k]), constraint, eps_deg)
+        mf, grad_v, n, gam, n @ (mf - fr.velocity[k]), constraint, eps_deg, beta)
     at_goal = jnp.sum((p - p_hat) ** 2) <= goal_tol**2
     u = jnp.where(at_goal, -mf, u)  # Eq. (4), first case
     fp = mf + u
@@ -588,8 +610,8 @@ def optimal_field(
     v: Callable[[jax.Array], jax.Array],
     p_hat: jax.Array,
     params: GammaParams,
-    constraint: str = "tangent_u",
-    eps_deg: float = 1e-6,
+    constraint: str = "blended",
+    eps_deg: float = 1e-2,
 ) -> Callable[[jax.Array, jax.Array], jax.Array]:
     """(t, p) -> f'(p): the optimal modulated DS; V: (d,) -> () with gradient by `jax.grad`."""
     grad = jax.grad(v)
