@@ -11,12 +11,19 @@ from saphari_jax.costs import (PushingWeights, path_cost, pushing_cost, pushing_
 from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper, probabilities,
                               temporal_weights, validate_hyper)
 from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
+from saphari_jax import modulation
+from saphari_jax.modulation import (Obstacle, PointCloud, ellipsoid, gamma_params, integrate,
+                                    modulated_velocity, modulation_matrix, optimal_velocity,
+                                    point_cloud, quadratic_lyapunov, solve_lyapunov, sphere)
 from saphari_jax.learn import UpdateInfo, make_update, policy_cost
 from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
 from saphari_jax.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, Trace,
                                  batched_rollout, rollout)
 
 __all__ = [
+    "modulation", "Obstacle", "PointCloud", "ellipsoid", "gamma_params", "integrate",
+    "modulated_velocity", "modulation_matrix", "optimal_velocity", "point_cloud",
+    "quadratic_lyapunov", "solve_lyapunov", "sphere",
     "Action", "Basis", "CDMPParams", "CPI2", "CPI2Hyper", "CPI2Info", "CPI2State", "Cost", "Env",
     "NOISE_MODELS", "Obs", "Policy", "PushingWeights", "RolloutResult", "Trace", "UpdateInfo",
     "batched_rollout", "canonical_phase", "cdmp_policy", "command", "command_eq6", "cpi2",

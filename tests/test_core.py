@@ -136,3 +136,24 @@ def test_toy_task_learns_fast():
     c1 = float(info.eval_cost)
     assert c1 < float(c0) / 5.0, (float(c0), c1)
     assert time.perf_counter() - t0 < 60.0
+
+
+def test_diverging_rollouts_are_counted_and_ignored():
+    """An exploding rollout is flagged, gets cost inf, weight 0, and theta stays finite."""
+    from saphari_jax.rollout import batched_rollout
+
+    env, b = toy.make_env(), make_basis(10, 2.0, 0.01, 0.02)
+    theta = CDMPParams(jnp.zeros((10, 2)) + jnp.array(toy.X_GOAL), jnp.tile(100.0 * jnp.eye(2), (10, 1, 1)),
+                       jnp.asarray(5.0))
+    learner = cpi2(b, 6, 0)
+    state = learner.init(theta)
+    params, state = learner.ask(jax.random.key(0), state)
+    # stiffness 1e8 N/m on a 1 kg mass at 5 ms: semi-implicit Euler is unstable (w h >> 2)
+    params = params._replace(theta_p=params.theta_p.at[2].set(1e8 * jnp.eye(2)))
+    res = batched_rollout(env, cdmp_policy(b), toy.toy_cost())(params, toy.toy_weights(),
+                                                               jax.random.split(jax.random.key(1), 6))
+    assert res.diverged.tolist() == [False, False, True, False, False, False]
+    assert not np.isfinite(float(res.phi[2]))
+    new, info = learner.tell(state, params, res.q, res.ctrl, res.phi)
+    assert int(info.n_bad) == 1 and float(jnp.max(info.prob[2])) == 0.0
+    assert bool(jnp.all(jnp.isfinite(new.theta.theta_p))) and bool(jnp.all(jnp.isfinite(new.theta.theta_x)))
