@@ -16,28 +16,31 @@ def path_cost(q, ctrl, phi):
     return s
 
 
-def cpi2_update(q, ctrl, phi, eps_x, eps_p, psi, h_lambda):
+def cpi2_update(q, ctrl, phi, eps_x, eps_p, psi, h_lambda, per_step=False):
     """Algorithm 1, lines 12-22, noise constant over each rollout.
 
     q, ctrl (K, N); phi (K,); eps_x (K, p, m); eps_p (K, p, m, m); psi (N, p).
+    With per_step=True the noise carries a time axis: eps_x (K, N, p, m), eps_p (K, N, p, m, m).
     Returns (delta_x (p, m), delta_p (p, m, m), prob (K, N)).
     """
     k_, n = q.shape
     p = psi.shape[1]
     s = np.array([path_cost(q[k], ctrl[k], phi[k]) for k in range(k_)])
     prob = np.zeros((k_, n))
-    dtx = np.zeros((n,) + eps_x.shape[1:])
-    dtp = np.zeros((n,) + eps_p.shape[1:])
+    shape_x = eps_x.shape[2:] if per_step else eps_x.shape[1:]
+    shape_p = eps_p.shape[2:] if per_step else eps_p.shape[1:]
+    dtx = np.zeros((n,) + shape_x)
+    dtp = np.zeros((n,) + shape_p)
     for i in range(n):
         lo, hi = s[:, i].min(), s[:, i].max()
         e = np.array([np.exp(-h_lambda * (s[k, i] - lo) / (hi - lo)) if hi > lo else 1.0
                       for k in range(k_)])
         prob[:, i] = e / e.sum()
         for k in range(k_):
-            dtx[i] += prob[k, i] * eps_x[k]
-            dtp[i] += prob[k, i] * eps_p[k]
-    dx = np.zeros(eps_x.shape[1:])
-    dp = np.zeros(eps_p.shape[1:])
+            dtx[i] += prob[k, i] * (eps_x[k, i] if per_step else eps_x[k])
+            dtp[i] += prob[k, i] * (eps_p[k, i] if per_step else eps_p[k])
+    dx = np.zeros(shape_x)
+    dp = np.zeros(shape_p)
     for j in range(p):
         num_x, num_p, den = 0.0, 0.0, 0.0
         for i in range(n):

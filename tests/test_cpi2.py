@@ -225,3 +225,21 @@ def test_bad_structure_raise(basis):
         cpi2(basis, noise_model="gaussian")
     with pytest.raises(ValueError, match="n_rollouts"):
         cpi2(basis, n_rollouts=1, n_reuse=0)
+
+
+def test_per_step_noise_matches_oracle(basis):
+    """Noise redrawn every step (T = N): eps_{t_i, j}^k enters eq. (18) at its own i."""
+    k = 4
+    learner = cpi2(basis, n_rollouts=k, n_reuse=0, per_step_noise=True, fixed_ends=False)
+    theta = random_theta(jax.random.key(21))
+    state = learner.init(theta, hyper(xi_x=0.1, p_factor=0.05))
+    params, state = learner.ask(jax.random.key(22), state)
+    assert params.theta_x.shape == (k, N, P, M)
+    q, c, phi = random_costs(jax.random.key(23), k)
+    new, _ = jax.jit(learner.tell)(state, params, q, c, phi)
+    ex = np.asarray(params.theta_x - theta.theta_x, np.float64)
+    ep = np.asarray(params.theta_p - theta.theta_p, np.float64)
+    dx, dp, _ = oracle.cpi2_update(*(np.asarray(a, np.float64) for a in (q, c, phi)), ex, ep,
+                                   np.asarray(basis.psi, np.float64), 10.0, per_step=True)
+    np.testing.assert_allclose(new.theta.theta_x - theta.theta_x, dx, rtol=RTOL, atol=1e-6)
+    np.testing.assert_allclose(new.theta.theta_p - theta.theta_p, dp, rtol=RTOL, atol=1e-3)
