@@ -29,7 +29,6 @@ theta^P stays an exact convex combination of executed PSD matrices; for any othe
 transform theta^P is projected back onto the PSD cone after the update.
 """
 
-from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 

@@ -4,7 +4,6 @@
 sweep of whole learners in one batched call.
 """
 
-from __future__ import annotations
 
 from typing import Any, NamedTuple
 

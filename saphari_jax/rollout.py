@@ -16,7 +16,6 @@ and after the scan phi = cost.terminal(cost_params, obs_N). Only the per-step sc
 (q, ctrl, metrics) and, when asked for, the trace leave the device.
 """
 
-from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple, Optional
 
@@ -67,7 +66,7 @@ class Env(NamedTuple):
     n_steps: int
     reset: Callable[[jax.Array], Any]
     observe: Callable[[Any], Obs]
-    step: Callable[[Any, "Action"], Any]
+    step: Callable[[Any, Action], Any]
     bound: float = 10.0
 
 

@@ -18,7 +18,6 @@ enable (`enable_precision(config)` or `jax.config.update("jax_enable_x64", True)
 before `make_env`; float32 works with x64 off. `make_env` refuses a mismatch.
 """
 
-from __future__ import annotations
 
 import dataclasses
 import importlib.resources
