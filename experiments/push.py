@@ -234,10 +234,8 @@ def _summary(res, c, cfg):
 
 
 def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # Figure objects, not pyplot: no global backend switch (notebooks keep inline plots)
+    from matplotlib.figure import Figure
 
     s = len(cfg.seeds)
     init, final = _summary(r0, c0, cfg), _summary(r1, c1, cfg)
@@ -281,7 +279,8 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
             for row in np.stack(cols, axis=1):
                 wr.writerow([seed] + [f"{v:.6g}" for v in row])
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     mean, std = np.nanmean(curve, axis=0), np.nanstd(curve, axis=0)
     for i in range(s):
         ax.plot(rolls, curve[i], color="0.7", lw=0.8)
@@ -292,14 +291,14 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
     ax.legend()
     fig.tight_layout()
     fig.savefig(os.path.join(out, "learning_curve.png"), dpi=110)
-    plt.close(fig)
 
     for name, fn, ylabel, title in (
         ("velocity.png", lambda r, i: r.trace.obs.xd[i, :, 1], "x2 velocity [m/s]", "Fig. 3: end-effector velocity"),
         ("ext_force.png", lambda r, i: np.linalg.norm(r.trace.obs.f_ext[i], axis=-1), "|f_ext| [N]",
          "Fig. 4: external force"),
     ):
-        fig, ax = plt.subplots(figsize=(7, 3.5))
+        fig = Figure(figsize=(7, 3.5))
+        ax = fig.subplots()
         ax.plot(t, fn(r0, 0), color="C0", lw=1, label="initial (demonstration)")
         ax.plot(t, fn(r1, 0), color="C3", lw=1, label=f"after C-PI² ({cfg.total_rollouts} rollouts)")
         if name == "velocity.png":
@@ -308,7 +307,6 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
         ax.legend(loc="upper right")
         fig.tight_layout()
         fig.savefig(os.path.join(out, name), dpi=110)
-        plt.close(fig)
 
     print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
           f"{s} seeds); velocity error {np.mean(init['vel_err']):.4f} -> {np.mean(final['vel_err']):.4f} m/s; "
