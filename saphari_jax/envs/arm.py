@@ -1,0 +1,552 @@
+"""MJX object pushing with a 7-DoF KUKA-LWR-IV+-like arm under Cartesian impedance control.
+
+The scene (`assets/arm.xml`) is the pushing scene of `pushing.py` (table top z = 0, a
+0.1 m box, the seed's start and goal) with the floating pusher replaced by an arm whose
+base stands at the origin (the seed's robot base frame) and whose flange carries the
+same flat two-sphere pusher, pointing down. The controlled point x is the midpoint of the
+two sphere centres (site "pusher").
+
+Control (re-evaluated at every physics substep, as the robot's 1 kHz controller does):
+
+    F   = K (x_d - x) - kappa_v xdot                           # Eq. (11)
+    M   = k_rot e_R - d_rot omega                              # hold the tool orientation
+    tau = J_p^T F + J_r^T M + (I - J^T J^+T)(-d_null qdot) + qfrc_bias
+    J^+ = J^T (J J^T + lambda^2 I)^-1                          # damped pseudo-inverse, J (6, 7)
+
+with e_R = 1/2 sum_i R[:, i] x R_des[:, i] (axis * angle for small errors) and qfrc_bias
+(gravity, Coriolis, centrifugal) from the current state. Jacobians come from `mjx.jac`.
+Each substep runs MuJoCo's step1/step2 split (position and velocity stages, then the
+controller, then actuation, acceleration, constraint solve and Euler), so the control
+law sees the kinematics of the state it acts on, exactly as `mj_step1`/`mj_step2` do.
+
+External torques, per control step (dt = n_substeps physics steps):
+
+* ground truth `tau_ext_true`: mean over the substeps of the constraint torques on the arm
+  dofs minus their joint-limit part, i.e. the joint torques due to contact;
+* estimate `tau_ext` (T_ext of eq. 22), as the real robot makes it from its measured
+  joint torques: from M(q) qdd + c(q, qdot) + g(q) = tau + T_ext, the model's torques
+  minus the measured ones (= the commanded torques tau, averaged over the period), with
+  qdd the finite difference (qdot_{i+1} - qdot_i) / dt over the control period. Sign: the
+  torque the environment applies to the joints, as the ground truth (the cost uses
+  its norm);
+* `f_ext` (Obs.f_ext, for plots and the default cost): the Cartesian contact force on the
+  pusher, from the ground-truth torques as the least-squares wrench w with J^T w = tau_c
+  (exact, since every contact acts on the last link).
+
+The initial joint configuration is solved at construction by damped least squares
+(native MuJoCo) so that the pusher is at `x_start` with the face normal along +x2; the
+straight start-goal line is checked the same way, and an unreachable goal or a start
+outside the workspace raises ValueError before any rollout.
+
+Precision follows `jax_enable_x64` as in `pushing.py` (default float64).
+"""
+
+
+import dataclasses
+import importlib.resources
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+from mujoco.mjx._src import forward as mjx_forward
+from mujoco.mjx._src import solver as mjx_solver
+
+from saphari_jax.rollout import Action, Env
+
+X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
+X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the seed
+ASSET = "arm.xml"
+N_ARM = 7
+ARM_JOINTS = tuple(f"j{i}" for i in range(1, N_ARM + 1))
+# Tool orientation held by the controller (columns = tool axes in world): link7 x along -x1,
+# y along +x2, flange z down, so the two spheres lie along x1 and the flat face looks along
+# +x2. (The other choice, x along +x1, runs j7 into its limit on the way to the goal.)
+R_DES = np.diag([-1.0, 1.0, -1.0])
+# Elbow-up posture the IK starts from and pulls towards in its null space.
+Q_REST = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0])  # rad
+BOX_GAP = 0.05  # m, box near face ahead of the pusher's front (as pushing.xml)
+BOX_Z = 0.049793  # m, box centre at its resting depth for 2 kg (as pushing.xml)
+PUSHER_RADIUS = 0.02  # m
+BOX_ASIDE = np.array([0.35, -0.6, BOX_Z])  # m, where the box waits when with_box=False
+
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_PRECISIONS = ("float32", "float64")
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmConfig:
+    """Scene, controller, rates and solver of the arm pushing task."""
+
+    box_mass: float = 2.0  # kg, (0, 50]
+    box_friction: float = 0.8  # sliding friction of box-table and pusher-box, (0, 2]
+    with_box: bool = True  # False: the box waits aside and the pusher cannot touch it
+    x_start: tuple = tuple(X_START)  # m, (3,) pusher start; the box is placed ahead of it
+    x_goal: tuple = tuple(X_GOAL)  # m, (3,) goal; the straight start-goal line must be reachable
+    kappa_v: float = 40.0  # N s/m, [0, 1000]; default damping for policies (not used by step)
+    k_rot: float = 30.0  # N m/rad, (0, 1000], tool orientation stiffness
+    d_rot: float = 1.0  # N m s/rad, [0, 100], tool orientation damping
+    d_null: float = 1.0  # N m s/rad, [0, 100], null-space joint damping
+    pinv_damping: float = 0.01  # lambda of the damped pseudo-inverse, (0, 1]
+    dt: float = 0.01  # s, control period (100 Hz), (0, 0.1]
+    n_substeps: int = 5  # physics steps per control step (5 -> 2 ms, 500 Hz), [1, 100]
+    duration: float = 10.0  # s, rollout length; n_steps = round(duration / dt), (0, 100]
+    solver: str = "newton"  # "newton" or "cg"
+    iterations: int = 4  # constraint solver iterations, [1, 100]
+    ls_iterations: int = 8  # line-search iterations, [1, 100]
+    tolerance: float = 1e-6  # solver early-exit tolerance, [0, 1)
+    cone: str = "elliptic"  # "elliptic" or "pyramidal" friction cone
+    precision: str = "float64"  # "float32" or "float64" (the caller must enable x64)
+    bound: float = 5.0  # m, |x| beyond this counts as diverged, (0, 100]
+    # XLA on CPU runs this scene's substep scan nested in the rollout scan ~10x slower than
+    # the same substeps unrolled without vmap (measured 192 vs 1916 substeps/s), at ~3-5x
+    # the compile time (20-35 s vs ~100 s). Under vmap both are slow (97 vs 186 at batch 1,
+    # 49 vs 58 in total at batch 16; benchmarks/probe_arm.py), so the scan stays the
+    # default (compact graph, GPUs).
+    unroll_substeps: bool = False  # True: unroll the n_substeps physics steps in Python
+    ik_tol: float = 1e-4  # m (and rad), IK residual accepted as reached, (0, 0.01]
+    limit_margin: float = 0.05  # rad, IK solutions must stay this far inside the joint ranges, [0, 0.5]
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def timestep(self) -> float:
+        return self.dt / self.n_substeps  # s, physics step
+
+    def validate(self) -> "ArmConfig":
+        """Raises ValueError naming the first field out of its allowed range."""
+
+        def check(name, ok, allowed):
+            if not ok:
+                raise ValueError(
+                    f"ArmConfig.{name} = {getattr(self, name)!r} is out of range; allowed: {allowed}"
+                )
+
+        def num(name, lo, hi, lo_open=True):
+            v = getattr(self, name)
+            good = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+            good = good and (v > lo if lo_open else v >= lo) and v <= hi
+            check(name, good, f"{'(' if lo_open else '['}{lo}, {hi}]")
+
+        def integer(name, lo, hi):
+            v = getattr(self, name)
+            check(name, isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"integer in [{lo}, {hi}]")
+
+        def point(name):
+            v = getattr(self, name)
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                a = np.zeros(0)
+            check(name, a.shape == (3,) and bool(np.all(np.isfinite(a))), "3 finite numbers (m)")
+
+        num("box_mass", 0, 50)
+        num("box_friction", 0, 2)
+        check("with_box", isinstance(self.with_box, bool), "True or False")
+        point("x_start")
+        point("x_goal")
+        num("kappa_v", 0, 1000, lo_open=False)
+        num("k_rot", 0, 1000)
+        num("d_rot", 0, 100, lo_open=False)
+        num("d_null", 0, 100, lo_open=False)
+        num("pinv_damping", 0, 1)
+        num("dt", 0, 0.1)
+        integer("n_substeps", 1, 100)
+        num("duration", 0, 100)
+        check("duration", self.n_steps >= 1, "at least one control period dt")
+        check("solver", self.solver in _SOLVERS, sorted(_SOLVERS))
+        integer("iterations", 1, 100)
+        integer("ls_iterations", 1, 100)
+        v = self.tolerance
+        check("tolerance", isinstance(v, (int, float)) and 0 <= v < 1, "[0, 1)")
+        check("cone", self.cone in _CONES, sorted(_CONES))
+        check("precision", self.precision in _PRECISIONS, list(_PRECISIONS))
+        num("bound", 0, 100)
+        check("unroll_substeps", isinstance(self.unroll_substeps, bool), "True or False")
+        num("ik_tol", 0, 0.01)
+        num("limit_margin", 0, 0.5, lo_open=False)
+        return self
+
+
+class ArmObs(NamedTuple):
+    """`rollout.Obs` plus the arm's estimated external joint torques (same first five fields)."""
+
+    x: jax.Array  # (3,) m, pusher point
+    xd: jax.Array  # (3,) m/s, pusher point velocity
+    xdd: jax.Array  # (3,) m/s^2, filled in by the engine
+    f_ext: jax.Array  # (3,) N, Cartesian contact force on the pusher (mean over the last step)
+    t: Any = None  # () s, filled in by the engine
+    tau_ext: Any = None  # (7,) N m, estimated external joint torques T_ext (eq. 22)
+    tau_ext_true: Any = None  # (7,) N m, contact joint torques (simulation ground truth)
+
+
+class ArmState(NamedTuple):
+    """Physics state of one rollout."""
+
+    data: mjx.Data  # MJX state (box free joint first, then the arm's 7 hinges)
+    f_ext: jax.Array  # (3,) N, mean Cartesian contact force on the pusher over the last step
+    tau_ext: jax.Array  # (7,) N m, estimated external joint torques (measured - model)
+    tau_ext_true: jax.Array  # (7,) N m, mean contact joint torques (ground truth)
+
+
+class ArmIndices(NamedTuple):
+    """Static indices of the arm in the compiled model."""
+
+    qadr: np.ndarray  # (7,) qpos addresses of j1..j7
+    dadr: np.ndarray  # (7,) dof addresses of j1..j7
+    site: int  # id of the "pusher" site (the controlled point)
+    body: int  # id of link7 (the body carrying the pusher)
+    jnt_range: np.ndarray  # (7, 2) rad
+
+
+def asset_path() -> Path:
+    """Path of the shipped MJCF scene."""
+    return Path(str(importlib.resources.files("saphari_jax.envs") / "assets" / ASSET))
+
+
+def enable_precision(config: ArmConfig) -> None:
+    """Sets jax_enable_x64 to match `config.precision` (call before building the env)."""
+    jax.config.update("jax_enable_x64", config.validate().precision == "float64")
+
+
+def arm_indices(m: mujoco.MjModel) -> ArmIndices:
+    j = [m.joint(n).id for n in ARM_JOINTS]
+    return ArmIndices(
+        qadr=np.asarray(m.jnt_qposadr[j]),
+        dadr=np.asarray(m.jnt_dofadr[j]),
+        site=m.site("pusher").id,
+        body=m.body("link7").id,
+        jnt_range=np.asarray(m.jnt_range[j]),
+    )
+
+
+def _rot_error(r: np.ndarray, r_des: np.ndarray, xp=np) -> np.ndarray:
+    """(3,) world-frame rotation error from R towards R_des (axis * angle for small errors)."""
+    return 0.5 * xp.sum(xp.cross(r.T, r_des.T), axis=0)
+
+
+def solve_ik(m: mujoco.MjModel, x: np.ndarray, q_seed: np.ndarray, r_des: np.ndarray = R_DES,
+             iters: int = 300, margin: float = 0.0) -> tuple[np.ndarray, float, float]:
+    """Damped-least-squares IK of the pusher site to (x, R_des), native MuJoCo, float64.
+
+    Joints are clamped `margin` inside their ranges; the null space pulls towards Q_REST.
+
+    Returns:
+      (q (7,) rad, position residual m, rotation residual rad).
+    """
+    ix = arm_indices(m)
+    d = mujoco.MjData(m)
+    lo, hi = ix.jnt_range[:, 0] + margin, ix.jnt_range[:, 1] - margin
+    q = np.clip(np.asarray(q_seed, float).copy(), lo, hi)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    lam2 = 1e-4
+    for it in range(iters):
+        d.qpos[ix.qadr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        e = np.concatenate([x - d.site_xpos[ix.site],
+                            _rot_error(d.site_xmat[ix.site].reshape(3, 3), r_des)])
+        if np.linalg.norm(e[:3]) < 1e-9 and np.linalg.norm(e[3:]) < 1e-9:
+            break
+        mujoco.mj_jacSite(m, d, jp, jr, ix.site)
+        jac = np.vstack([jp[:, ix.dadr], jr[:, ix.dadr]])
+        jjt = jac @ jac.T + lam2 * np.eye(6)
+        dq = jac.T @ np.linalg.solve(jjt, e)
+        null = np.eye(N_ARM) - jac.T @ np.linalg.solve(jjt, jac)
+        if it < iters // 2:  # posture pull first, then polish the task residual alone
+            dq = dq + 0.1 * null @ (Q_REST - q)
+        step = np.linalg.norm(dq)
+        if step > 0.2:
+            dq *= 0.2 / step
+        q = np.clip(q + dq, lo, hi)
+    d.qpos[ix.qadr] = q
+    mujoco.mj_kinematics(m, d)
+    pos_err = float(np.linalg.norm(x - d.site_xpos[ix.site]))
+    rot_err = float(np.linalg.norm(_rot_error(d.site_xmat[ix.site].reshape(3, 3), r_des)))
+    return q, pos_err, rot_err
+
+
+def _reach_check(m, config: ArmConfig, n_path: int = 8) -> np.ndarray:
+    """IK at x_start (the initial joint configuration) and along the start-goal line.
+
+    Raises ValueError naming x_start or x_goal when a point cannot be reached with the
+    tool orientation R_DES inside the joint ranges (minus `limit_margin`).
+    """
+    x_start, x_goal = np.asarray(config.x_start, float), np.asarray(config.x_goal, float)
+    shoulder = np.array([0.0, 0.0, 0.31])
+    wrist_offset = 0.178  # m, pusher point to the wrist centre (link6 origin), tool pointing down
+    reach = 0.40 + 0.39  # m, shoulder to wrist centre fully stretched
+
+    def fail(name, x, why):
+        raise ValueError(
+            f"ArmConfig.{name} = {tuple(float(v) for v in x)} is outside the arm's workspace "
+            f"(pusher at that point with the face normal along +x2): {why}"
+        )
+
+    q = Q_REST.copy()
+    for name, x in (("x_start", x_start), ("x_goal", x_goal)):
+        dist = np.linalg.norm(x + np.array([0.0, 0.0, wrist_offset]) - shoulder)
+        if dist > reach:
+            fail(name, x, f"the wrist centre would be {dist:.3f} m from the shoulder, reach {reach:.2f} m")
+    q_start = None
+    for s in np.linspace(0.0, 1.0, n_path + 1):
+        x = x_start + s * (x_goal - x_start)
+        q, e_p, e_r = solve_ik(m, x, q, margin=config.limit_margin)
+        if e_p > config.ik_tol or e_r > config.ik_tol:
+            name = "x_start" if s == 0.0 else "x_goal"
+            where = "" if s in (0.0, 1.0) else f" at {s:.0%} of the way from x_start"
+            fail(name, x_goal if name == "x_goal" else x_start,
+                 f"IK residual {e_p:.2e} m / {e_r:.2e} rad{where} "
+                 f"(joint ranges minus {config.limit_margin} rad)")
+        if q_start is None:
+            q_start = q.copy()
+    return q_start
+
+
+def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None) -> mujoco.MjModel:
+    """Loads the scene, applies `config` and stores the IK start configuration as keyframe "start".
+
+    Raises:
+      FileNotFoundError: the MJCF file is missing.
+      ValueError: a config field is out of range, or x_start / x_goal is unreachable.
+    """
+    config.validate()
+    path = Path(path) if path is not None else asset_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"arm scene asset not found: {path}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    x_start = np.asarray(config.x_start, float)
+    if config.with_box:
+        box_pos = x_start + np.array([0.0, PUSHER_RADIUS + BOX_GAP + 0.05, 0.0])
+        box_pos[2] = BOX_Z
+    else:
+        box_pos = BOX_ASIDE
+    spec.body("box").pos = box_pos
+    m = spec.compile()
+    box = m.body("box").id
+    side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m
+    m.body_mass[box] = config.box_mass
+    m.body_inertia[box] = config.box_mass / 12.0 * (side[[1, 0, 0]] ** 2 + side[[2, 2, 1]] ** 2)
+    for g in ("box", "table", "pusher", "pusher_b"):  # MuJoCo takes the larger friction
+        m.geom_friction[m.geom(g).id, 0] = config.box_friction
+    if not config.with_box:
+        for g in ("pusher", "pusher_b"):
+            m.geom_contype[m.geom(g).id] = 0
+    m.opt.timestep = config.timestep
+    m.opt.solver = _SOLVERS[config.solver]
+    m.opt.iterations = config.iterations
+    m.opt.ls_iterations = config.ls_iterations
+    m.opt.tolerance = config.tolerance
+    m.opt.cone = _CONES[config.cone]
+    ix = arm_indices(m)
+    # qpos0 is the hinges' kinematic reference (the DH zero), so the start goes into the
+    # keyframe "start" (load it with mj_resetDataKeyframe(m, d, m.key("start").id)).
+    key = m.key("start").id
+    m.key_qpos[key] = m.qpos0
+    m.key_qpos[key, ix.qadr] = _reach_check(m, config)
+    m.key_qvel[key] = 0.0
+    return m
+
+
+def native_control(m: mujoco.MjModel, d: mujoco.MjData, x_d, k, kappa_v, config: ArmConfig,
+                   ix: ArmIndices | None = None) -> np.ndarray:
+    """The impedance law in NumPy for native MuJoCo: (7,) joint torques incl. qfrc_bias.
+
+    Call after `mj_step1` (kinematics and bias at the current state), set
+    `qfrc_applied[dadr]`, then `mj_step2`.
+    """
+    ix = ix or arm_indices(m)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jp, jr, ix.site)
+    jp, jr = jp[:, ix.dadr], jr[:, ix.dadr]
+    qd = d.qvel[ix.dadr]
+    x, r = d.site_xpos[ix.site], d.site_xmat[ix.site].reshape(3, 3)
+    f = np.asarray(k) @ (np.asarray(x_d) - x) - kappa_v * (jp @ qd)  # Eq. (11)
+    mom = config.k_rot * _rot_error(r, R_DES) - config.d_rot * (jr @ qd)
+    jac = np.vstack([jp, jr])
+    jjt = jac @ jac.T + config.pinv_damping**2 * np.eye(6)
+    null = np.eye(N_ARM) - jac.T @ np.linalg.solve(jjt, jac)
+    return jp.T @ f + jr.T @ mom + null @ (-config.d_null * qd) + d.qfrc_bias[ix.dadr]
+
+
+def native_limit_torque(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    """(nv,) part of qfrc_constraint due to joint limits (native, dense efc_J)."""
+    nefc = d.nefc
+    if nefc == 0:
+        return np.zeros(m.nv)
+    lim = d.efc_type[:nefc] == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
+    jac = d.efc_J[: nefc * m.nv].reshape(nefc, m.nv)
+    return jac.T @ (d.efc_force[:nefc] * lim)
+
+
+def native_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """Native MjData at the keyframe "start" (box at rest, pusher at x_start)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("start").id)
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def native_step(m: mujoco.MjModel, d: mujoco.MjData, x_d, k, kappa_v, config: ArmConfig,
+                ix: ArmIndices | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One control step of `make_env`'s step in native MuJoCo (float64), in place on `d`.
+
+    Returns:
+      (f_ext (3,) N, tau_ext (7,) N m estimate, tau_ext_true (7,) N m), as in `ArmState`.
+    """
+    ix = ix or arm_indices(m)
+    n = config.n_substeps
+    qd0 = d.qvel.copy()
+    f_sum, task_sum, true_sum = np.zeros(3), np.zeros(N_ARM), np.zeros(N_ARM)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for _ in range(n):
+        mujoco.mj_step1(m, d)
+        tau = native_control(m, d, x_d, k, kappa_v, config, ix)
+        d.qfrc_applied[ix.dadr] = tau
+        mujoco.mj_step2(m, d)
+        # mj_step2 integrated qpos but the kinematics, Jacobian and efc are still those
+        # of the positions the contact forces acted at
+        tau_c = (d.qfrc_constraint - native_limit_torque(m, d))[ix.dadr]
+        mujoco.mj_jacSite(m, d, jp, jr, ix.site)
+        jac = np.vstack([jp[:, ix.dadr], jr[:, ix.dadr]])
+        f_sum += np.linalg.solve(jac @ jac.T + 1e-9 * np.eye(6), jac @ tau_c)[:3]
+        task_sum += tau - d.qfrc_bias[ix.dadr]
+        true_sum += tau_c
+    qdd = (d.qvel - qd0) / config.dt
+    mq = np.zeros(m.nv)
+    mujoco.mj_mulM(m, d, mq, qdd)
+    return f_sum / n, mq[ix.dadr] - task_sum / n, true_sum / n
+
+
+def native_observe(m: mujoco.MjModel, d: mujoco.MjData, ix: ArmIndices | None = None):
+    """(x (3,), xd (3,)) of the pusher point at the current qpos/qvel (native)."""
+    ix = ix or arm_indices(m)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    jp = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jp, None, ix.site)
+    return d.site_xpos[ix.site].copy(), jp @ d.qvel
+
+
+def make_env(config: ArmConfig = ArmConfig()) -> Env:
+    """Builds the MJX arm pushing task as a `saphari_jax.rollout.Env` (m = 3).
+
+    `observe` returns an `ArmObs` (an `Obs` with `tau_ext` added). `step(state, action)`
+    uses `action.x_d`, `action.k` and `action.kappa_v` and ignores `action.command`.
+
+    Raises:
+      ValueError: a config field is out of range, the precision does not match
+        jax_enable_x64, or x_start / x_goal is outside the workspace.
+    """
+    config.validate()
+    x64 = jax.dtypes.canonicalize_dtype(jnp.float64) == jnp.float64
+    if (config.precision == "float64") != x64:
+        raise ValueError(
+            f"ArmConfig.precision = {config.precision!r} but jax_enable_x64 = {x64}; "
+            "call saphari_jax.envs.arm.enable_precision(config) before make_env"
+        )
+    m = mj_model(config)
+    ix = arm_indices(m)
+    mx = mjx.put_model(m)
+    data0 = mjx.make_data(mx)
+    dtype = data0.qpos.dtype
+    qpos_start = np.asarray(m.key_qpos[m.key("start").id])  # (nq,) box pose + IK joint angles
+    n_sub = config.n_substeps
+    dadr = jnp.asarray(ix.dadr)
+    site, body = ix.site, ix.body
+    r_des = jnp.asarray(R_DES, dtype)
+    k_rot, d_rot, d_null = (jnp.asarray(v, dtype) for v in (config.k_rot, config.d_rot, config.d_null))
+    lam2 = jnp.asarray(config.pinv_damping**2, dtype)
+    dt = jnp.asarray(config.dt, dtype)
+    limit_type = int(mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT)
+    zeros3, zeros7 = jnp.zeros(3, dtype), jnp.zeros(N_ARM, dtype)
+    state0 = ArmState(data=data0, f_ext=zeros3, tau_ext=zeros7, tau_ext_true=zeros7)
+
+    def jacobian(d):
+        jp, jr = mjx.jac(mx, d, d.site_xpos[site], body)  # (nv, 3) each
+        return jnp.concatenate([jp[dadr].T, jr[dadr].T])  # (6, 7)
+
+    def reset(key: jax.Array) -> ArmState:
+        del key  # deterministic start
+        # inside the trace: a replace outside jit would trigger a second compile (NOTES-mjx)
+        return state0._replace(data=state0.data.replace(qpos=jnp.asarray(qpos_start, dtype)))
+
+    def observe(state: ArmState) -> ArmObs:
+        # site_xpos / cdof are those of the last step1, one substep old: recompute the
+        # kinematics of the current qpos (cheap next to a physics step).
+        d = mjx.kinematics(mx, state.data)
+        d = mjx.com_pos(mx, d)
+        jac = jacobian(d)
+        return ArmObs(
+            x=d.site_xpos[site],
+            xd=jac[:3] @ d.qvel[dadr],
+            xdd=zeros3,
+            f_ext=state.f_ext,
+            tau_ext=state.tau_ext,
+            tau_ext_true=state.tau_ext_true,
+        )
+
+    def step(state: ArmState, action: Action) -> ArmState:
+        x_d = jnp.asarray(action.x_d, dtype)
+        k = jnp.asarray(action.k, dtype)
+        kappa_v = jnp.asarray(action.kappa_v, dtype)
+
+        def substep(carry, _):
+            d, f_sum, task_sum, true_sum = carry
+            d = mjx_forward.fwd_position(mx, d)  # step1: kinematics, M, contacts
+            d = mjx_forward.fwd_velocity(mx, d)  # step1: qfrc_bias
+            jac = jacobian(d)
+            qd = d.qvel[dadr]
+            x, r = d.site_xpos[site], d.site_xmat[site]
+            f = k @ (x_d - x) - kappa_v * (jac[:3] @ qd)  # Eq. (11)
+            mom = k_rot * _rot_error(r, r_des, jnp) - d_rot * (jac[3:] @ qd)
+            jjt = jac @ jac.T + lam2 * jnp.eye(6, dtype=dtype)
+            null = jnp.eye(N_ARM, dtype=dtype) - jac.T @ jnp.linalg.solve(jjt, jac)
+            tau_task = jac.T @ jnp.concatenate([f, mom]) + null @ (-d_null * qd)
+            tau = tau_task + d.qfrc_bias[dadr]  # + gravity and Coriolis compensation
+            d = d.replace(qfrc_applied=d.qfrc_applied.at[dadr].set(tau))
+            d = mjx_forward.fwd_actuation(mx, d)  # step2
+            d = mjx_forward.fwd_acceleration(mx, d)
+            d = mjx_solver.solve(mx, d)
+            impl = d._impl
+            lim = (impl.efc_type == limit_type).astype(dtype)
+            tau_c = d.qfrc_constraint - impl.efc_J.T @ (impl.efc_force * lim)
+            tau_c = tau_c[dadr]  # contact torques on the arm
+            wrench = jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6, dtype=dtype), jac @ tau_c)
+            d = mjx.euler(mx, d)
+            return (d, f_sum + wrench[:3], task_sum + tau_task, true_sum + tau_c), None
+
+        qd0 = state.data.qvel
+        carry = (state.data, zeros3, zeros7, zeros7)
+        if config.unroll_substeps:
+            for _ in range(n_sub):
+                carry, _ = substep(carry, None)
+        else:
+            carry, _ = jax.lax.scan(substep, carry, None, length=n_sub)
+        d, f_sum, task_sum, true_sum = carry
+        # M qdd + bias - measured torque = M qdd - mean(tau - bias), qdd by finite difference
+        qdd = (d.qvel - qd0) / dt
+        tau_hat = mjx.mul_m(mx, d, qdd)[dadr] - task_sum / n_sub
+        return ArmState(data=d, f_ext=f_sum / n_sub, tau_ext=tau_hat, tau_ext_true=true_sum / n_sub)
+
+    return Env(
+        name="arm_pushing",
+        m=3,
+        dt=config.dt,
+        n_steps=config.n_steps,
+        reset=reset,
+        observe=observe,
+        step=step,
+        bound=config.bound,
+    )
+
+
+def arm_ext_torque(state: ArmState) -> jax.Array:
+    """(7,) N m, the estimated external joint torques T_ext of the last control step."""
+    return state.tau_ext
