@@ -21,6 +21,9 @@ import numpy as np
 from experiments import runner
 
 
+ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
+
+
 @dataclasses.dataclass(frozen=True)
 class PushConfig:
     """The embedded default config: the seed's settings (Sec. 2.4) where it gives them."""
@@ -48,7 +51,8 @@ class PushConfig:
     w_move: float = 5e4
     w_goal: float = 5e5
     v_target: float = 0.1  # m/s in x2
-    physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig overrides
+    robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
+    physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig / ArmConfig overrides
 
     @classmethod
     def from_dict(cls, d: dict) -> "PushConfig":
@@ -94,17 +98,26 @@ class PushConfig:
             bad("noise_model", ["psd", "sym_proj"])
         if not (isinstance(self.n_basis, int) and self.n_basis >= 3):
             bad("n_basis", "an int >= 3")
+        if self.robot not in ROBOTS:
+            bad("robot", sorted(ROBOTS))
         self.physics_config()  # validates the physics overrides
         return self
 
-    def physics_config(self):
-        from saphari_jax.envs.pushing import PushingConfig
+    def env_module(self):
+        """The env module of `robot` (pushing or arm); both expose the same API."""
+        import importlib
 
-        names = {f.name for f in dataclasses.fields(PushingConfig)}
+        return importlib.import_module(f"saphari_jax.envs.{ROBOTS[self.robot]}")
+
+    def physics_config(self):
+        mod = self.env_module()
+        cls = mod.PushingConfig if self.robot == "pusher" else mod.ArmConfig
+        names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(self.physics) - names)
         if unknown:
-            raise ValueError(f"push config: unknown physics key(s) {unknown}; allowed: {sorted(names)}")
-        return PushingConfig(**self.physics).validate()
+            raise ValueError(f"push config: unknown physics key(s) {unknown} for robot "
+                             f"{self.robot!r}; allowed: {sorted(names)}")
+        return cls(**self.physics).validate()
 
     @property
     def n_tells(self) -> int:
@@ -117,6 +130,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, nargs="+", help="seeds (one learner each)")
     p.add_argument("--rollouts", type=int, help="total rollouts per learner (default 150)")
     p.add_argument("--noise-model", choices=["psd", "sym_proj"])
+    p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
@@ -133,6 +147,8 @@ def config_from_args(args) -> PushConfig:
         d["total_rollouts"] = args.rollouts
     if args.noise_model:
         d["noise_model"] = args.noise_model
+    if getattr(args, "robot", None):
+        d["robot"] = args.robot
     return PushConfig.from_dict(d).validate()
 
 
@@ -146,15 +162,15 @@ def build(cfg: PushConfig):
     from saphari_jax.cpi2 import cpi2, hyper, validate_hyper
     from saphari_jax.cdmp import validate_params
     from saphari_jax.demos import fit_cdmp, synthetic_demos
-    from saphari_jax.envs import pushing
-
+    pushing = cfg.env_module()
     pcfg = cfg.physics_config()
     pushing.enable_precision(pcfg)
-    env = pushing.make_env(pcfg)
+    env = pushing.make_env(pcfg)  # the arm raises here for an unreachable start or goal
     basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
     learner = cpi2(basis, cfg.n_rollouts, cfg.n_reuse, noise_model=cfg.noise_model,
                    per_step_noise=cfg.per_step_noise)
-    x0, xg = jnp.asarray(pushing.X_START), jnp.asarray(pushing.X_GOAL)
+    x0 = jnp.asarray(getattr(pcfg, "x_start", pushing.X_START), basis.h.dtype)
+    xg = jnp.asarray(getattr(pcfg, "x_goal", pushing.X_GOAL), basis.h.dtype)
     thetas = []
     for s in cfg.seeds:
         demo = synthetic_demos(jax.random.key(10_000 + s), basis.t, x0, xg, n_demos=1,
@@ -170,7 +186,9 @@ def build(cfg: PushConfig):
     w = pushing_weights(xg, (0.0, cfg.v_target, 0.0), cfg.w_acc, cfg.w_gain, cfg.w_ext, cfg.w_vel,
                         cfg.w_move, cfg.w_goal, dtype=basis.h.dtype)
     w_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
-    return env, basis, pushing_cost(), learner, states, theta_b, w_b
+    # ||T_ext|| of eq. (22): the arm's joint-torque estimate, the pusher's contact force
+    cost = pushing_cost(ext_source="torque" if cfg.robot == "arm" else "force")
+    return env, basis, cost, learner, states, theta_b, w_b
 
 
 def main(args: argparse.Namespace) -> int:
@@ -229,6 +247,8 @@ def _summary(res, c, cfg):
         "f_ext_max": np.max(res.metrics["f_ext"], axis=1).tolist(),
         "k_eig_mean": np.mean(res.metrics["k_eig"], axis=1).tolist(),
         "diverged": np.asarray(res.diverged).tolist(),
+        **({"tau_ext_mean": np.mean(res.metrics["tau_ext"], axis=1).tolist()}
+           if "tau_ext" in res.metrics else {}),
         "final_x": np.asarray(res.trace.obs.x[:, -1]).tolist(),
     }
 
@@ -292,11 +312,15 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
     fig.tight_layout()
     fig.savefig(os.path.join(out, "learning_curve.png"), dpi=110)
 
-    for name, fn, ylabel, title in (
+    plots = [
         ("velocity.png", lambda r, i: r.trace.obs.xd[i, :, 1], "x2 velocity [m/s]", "Fig. 3: end-effector velocity"),
         ("ext_force.png", lambda r, i: np.linalg.norm(r.trace.obs.f_ext[i], axis=-1), "|f_ext| [N]",
          "Fig. 4: external force"),
-    ):
+    ]
+    if "tau_ext" in r0.metrics:  # the arm: the estimated external joint torques of eq. (22)
+        plots.append(("ext_torque.png", lambda r, i: r.metrics["tau_ext"][i], "|T_ext| [N m]",
+                      "Fig. 4: estimated external joint torques"))
+    for name, fn, ylabel, title in plots:
         fig = Figure(figsize=(7, 3.5))
         ax = fig.subplots()
         ax.plot(t, fn(r0, 0), color="C0", lw=1, label="initial (demonstration)")

@@ -70,14 +70,29 @@ def target_velocity(w: PushingWeights, x: jax.Array) -> jax.Array:
     return jnp.where(short, w.v_target, jnp.zeros_like(w.v_target))
 
 
-def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action):
-    """Immediate cost r of eq. (22) and its parts; the eigenvalues are computed on device."""
+EXT_SOURCES = ("auto", "force", "torque")
+
+
+def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action, ext_source: str = "auto"):
+    """Immediate cost r of eq. (22) and its parts; the eigenvalues are computed on device.
+
+    ||T_ext|| of eq. (22) is the external joint-torque estimate `obs.tau_ext` (N m) where the
+    observation has one (the arm) and `ext_source` is "auto" or "torque", else the contact
+    force on the end-effector `obs.f_ext` (N; the floating pusher).
+    """
     lam = stiffness_eigenvalues(action.k)
     g = safe_norm(target_velocity(w, obs.x) - obs.xd)  # Eq. (24)
-    acc, ext = safe_norm(obs.xdd), safe_norm(obs.f_ext)
+    acc, f_ext = safe_norm(obs.xdd), safe_norm(obs.f_ext)
+    tau = getattr(obs, "tau_ext", None)
+    if ext_source == "torque" and tau is None:
+        raise ValueError("pushing_cost(ext_source='torque'): the env's Obs has no tau_ext")
+    use_tau = tau is not None and ext_source in ("auto", "torque")
+    ext = safe_norm(tau) if use_tau else f_ext
     q = w.w_acc * acc + w.w_gain * jnp.sum(lam) + w.w_ext * ext + w.w_vel * g  # Eq. (22)
     speed = jnp.dot(obs.xd, w.v_target) / jnp.maximum(safe_norm(w.v_target), 1e-12)
-    metrics = {"vel_err": g, "f_ext": ext, "acc": acc, "k_eig": lam, "speed": speed}
+    metrics = {"vel_err": g, "f_ext": f_ext, "acc": acc, "k_eig": lam, "speed": speed}
+    if tau is not None:
+        metrics["tau_ext"] = safe_norm(tau)
     return q, metrics
 
 
@@ -86,6 +101,14 @@ def pushing_terminal_cost(w: PushingWeights, obs: Obs) -> jax.Array:
     return w.w_move * safe_norm(obs.xd) + w.w_goal * safe_norm(w.x_goal - obs.x)  # Eq. (23)
 
 
-def pushing_cost() -> Cost:
-    """The pushing cost of Sec. 2.4 as a `rollout.Cost` over `PushingWeights`."""
-    return Cost(step=pushing_step_cost, terminal=pushing_terminal_cost, control_weight=lambda w: w.r)
+def pushing_cost(ext_source: str = "auto") -> Cost:
+    """The pushing cost of Sec. 2.4 as a `rollout.Cost` over `PushingWeights`.
+
+    Args:
+      ext_source: what ||T_ext|| of eq. (22) measures: "auto" (joint torques where the
+        env observes them, else the contact force), "force" or "torque".
+    """
+    if ext_source not in EXT_SOURCES:
+        raise ValueError(f"pushing_cost: ext_source={ext_source!r}; allowed: {EXT_SOURCES}")
+    step = lambda w, obs, action: pushing_step_cost(w, obs, action, ext_source)  # noqa: E731
+    return Cost(step=step, terminal=pushing_terminal_cost, control_weight=lambda w: w.r)

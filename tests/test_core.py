@@ -157,3 +157,31 @@ def test_diverging_rollouts_are_counted_and_ignored():
     new, info = learner.tell(state, params, res.q, res.ctrl, res.phi)
     assert int(info.n_bad) == 1 and float(jnp.max(info.prob[2])) == 0.0
     assert bool(jnp.all(jnp.isfinite(new.theta.theta_p))) and bool(jnp.all(jnp.isfinite(new.theta.theta_x)))
+
+
+def test_pushing_cost_ext_source():
+    """||T_ext|| of eq. (22): joint torques where observed (the arm), else the contact force."""
+    from typing import Any, NamedTuple
+
+    class TorqueObs(NamedTuple):
+        x: Any
+        xd: Any
+        xdd: Any
+        f_ext: Any
+        t: Any = None
+        tau_ext: Any = None
+
+    w = pushing_weights(x_goal=(0.0, 1.0, 0.0), w_acc=0.0, w_gain=0.0, w_vel=0.0, w_ext=1.0)
+    z = jnp.zeros(3)
+    act = Action(x_d=z, k=jnp.zeros((3, 3)), command=z, kappa_v=jnp.asarray(0.0))
+    obs = TorqueObs(x=z, xd=z, xdd=z, f_ext=jnp.array([3.0, 4.0, 0.0]), tau_ext=jnp.full(7, 2.0))
+    q_auto, met = pushing_cost().step(w, obs, act)
+    np.testing.assert_allclose(q_auto, np.sqrt(28.0), rtol=RTOL)  # torque norm
+    np.testing.assert_allclose(met["f_ext"], 5.0, rtol=RTOL)  # force kept for plots
+    q_force, _ = pushing_cost("force").step(w, obs, act)
+    np.testing.assert_allclose(q_force, 5.0, rtol=RTOL)
+    plain = Obs(x=z, xd=z, xdd=z, f_ext=obs.f_ext)
+    with pytest.raises(ValueError, match="tau_ext"):
+        pushing_cost("torque").step(w, plain, act)
+    with pytest.raises(ValueError, match="ext_source"):
+        pushing_cost("joint")

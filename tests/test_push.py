@@ -106,3 +106,16 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     assert _read_rows(cut) == _read_rows(full)
     for name in ("learning_curve.png", "velocity.png", "ext_force.png", "metrics.json", "traces.csv"):
         assert (cut / name).exists()
+
+
+def test_arm_robot_config():
+    """`robot: arm` takes ArmConfig physics keys and refuses an unreachable goal before any rollout."""
+    cfg = push.PushConfig.from_dict({"robot": "arm", "physics": {"with_box": False}}).validate()
+    assert cfg.physics_config().with_box is False
+    with pytest.raises(ValueError, match="robot"):
+        push.PushConfig.from_dict({"robot": "kuka"}).validate()
+    with pytest.raises(ValueError, match="unknown physics key"):
+        push.PushConfig.from_dict({"robot": "arm", "physics": {"n_substep": 2}}).validate()
+    far = push.PushConfig.from_dict({"robot": "arm", "physics": {"x_goal": [0.5, 2.0, 0.05]}}).validate()
+    with pytest.raises(ValueError, match="x_goal"):
+        push.build(far)
