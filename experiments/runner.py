@@ -4,6 +4,16 @@ Shared by `push` and `sweep`. The key of learner s at update n is
 fold_in(key(seed_s), n), so a resumed run draws exactly the noise an uninterrupted run
 would. After every update the learners' states and all finished result rows are written
 to one atomic checkpoint; `resume=True` continues from it.
+
+Learners come in groups (`Group`): one group per traced program (e.g. per noise model,
+which is static), each group one jitted `vmap` of the single-learner update, so a group
+of any size costs one compile. With a `mesh` the learner axis of every group is padded to
+a multiple of the mesh size with copies of its last learner, sharded with
+`NamedSharding(mesh, P("learners"))` and run under `shard_map` (no cross-device
+communication inside an update); the copies are dropped from rows and checkpoints, so a
+checkpoint can be resumed on any number of devices. Multi-process runs (one process per
+host after `jax.distributed.initialize`) gather results to every process; only process 0
+writes files.
 """
 
 from __future__ import annotations
@@ -12,7 +22,7 @@ import hashlib
 import json
 import os
 import time
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +31,7 @@ import numpy as np
 from saphari_jax import checkpoint
 
 CKPT = "checkpoint.npz"
+AXIS = "learners"  # mesh axis name of the learner axis
 
 
 def config_hash(cfg: dict) -> str:
@@ -36,8 +47,12 @@ def prepare_folder(out: str, cfg: dict, resume: bool) -> str | None:
     path = os.path.join(out, CKPT)
     if not os.path.exists(path):
         return None
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(bytes(z["__meta__"]).decode())
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["__meta__"]).decode())
+    except Exception as e:  # a foreign or damaged file is never overwritten either
+        raise ValueError(f"results folder {out!r} holds an unreadable {CKPT} ({e}); "
+                         "choose another --out or delete it") from None
     if meta.get("config_hash") != config_hash(cfg):
         raise ValueError(f"results folder {out!r} holds the checkpoint of another run "
                          f"(config hash {meta.get('config_hash')} != {config_hash(cfg)}); "
@@ -49,31 +64,42 @@ def prepare_folder(out: str, cfg: dict, resume: bool) -> str | None:
     return path
 
 
-def row_dicts(n: int, state, info, labels: list[dict]) -> list[dict]:
-    """One tidy row per learner for tell n (host values).
+class Group(NamedTuple):
+    """Learners sharing one traced program (one compile)."""
 
-    `cost` and the metric columns describe the noise-free policy that tell n explored
-    around, i.e. the policy learned from the `rollouts` rollouts before it.
+    update: Callable  # single-learner (state, cost_params, key) -> (state, UpdateInfo)
+    states: Any  # learner states, leading axis S_g
+    cost_params: Any  # cost parameters, leading axis S_g
+    seeds: list  # S_g ints
+    labels: list  # S_g dicts of config values written into each result row
+
+
+def row_dicts(tell: int, n_roll, n_upd, info, labels: list, final: bool = False) -> list[dict]:
+    """One tidy row per learner (host values); learners whose label is None are skipped.
+
+    `cost` and the metric columns describe the noise-free policy that tell `tell`
+    explored around, i.e. the policy learned from the `rollouts` rollouts before it.
+    With `final` the row describes the final policy (its exploration rollouts were not
+    told, so the exploration columns are NaN / 0).
     """
-    info = jax.device_get(info)
-    n_new = np.asarray(info.cpi2.cost).shape[1]
-    n_roll = np.asarray(jax.device_get(state.n_rollouts)) - n_new
-    n_upd = np.asarray(jax.device_get(state.n_updates))
     rows = []
     for s, lab in enumerate(labels):
-        ev = {k: np.asarray(v[s]) for k, v in info.eval_metrics.items()}
+        if lab is None:
+            continue
         cost_new = np.asarray(info.cpi2.cost[s])
         row = dict(lab)
         row.update(
-            tell=n + 1,
-            updates=int(n_upd[s]),  # updates done after this tell
-            rollouts=int(n_roll[s]),
+            phase="final" if final else "learning",
+            tell=tell,
+            updates=int(n_upd[s]),  # updates done when this policy was evaluated
+            rollouts=int(n_roll[s]),  # rollouts the evaluated policy was learned from
             cost=float(info.eval_cost[s]),
-            rollout_cost_min=float(np.min(cost_new)),
-            n_bad=int(info.cpi2.n_bad[s]),
-            n_diverged=int(np.sum(info.diverged[s])),
+            rollout_cost_min=float("nan") if final else float(np.min(cost_new)),
+            n_bad=0 if final else int(info.cpi2.n_bad[s]),
+            n_diverged=0 if final else int(np.sum(info.diverged[s])),
         )
-        for k, v in ev.items():
+        for k, v in info.eval_metrics.items():
+            v = np.asarray(v[s])
             if v.ndim == 0:
                 row[k] = float(v)
             else:
@@ -81,6 +107,151 @@ def row_dicts(n: int, state, info, labels: list[dict]) -> list[dict]:
                     row[f"{k}_{i}"] = float(vi)
         rows.append(row)
     return rows
+
+
+def _pad(tree, n_pad: int):
+    """Appends n_pad copies of the last learner along axis 0."""
+    if n_pad == 0:
+        return tree
+    return jax.tree.map(lambda a: np.concatenate([np.asarray(a)] + [np.asarray(a)[-1:]] * n_pad), tree)
+
+
+def _placer(mesh):
+    """(place, fetch) for a mesh: host pytree -> sharded global arrays, and back to host."""
+    if mesh is None:
+        return (lambda t: t), jax.device_get
+    from jax.experimental import multihost_utils
+    from jax.sharding import NamedSharding, PartitionSpec as P
+
+    sharding = NamedSharding(mesh, P(AXIS))
+
+    def place(tree):
+        def one(a):
+            a = np.asarray(a)
+            return jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx])
+        return jax.tree.map(one, tree)
+
+    def fetch(tree):
+        if jax.process_count() == 1:
+            return jax.device_get(tree)
+        return multihost_utils.process_allgather(tree, tiled=True)  # global value everywhere
+
+    return place, fetch
+
+
+def run_groups(
+    groups: list[Group],
+    n_tells: int,
+    out: str,
+    cfg: dict,
+    resume_from: str | None = None,
+    progress: bool = True,
+    mesh=None,
+    final_eval: bool = False,
+    place: Callable[[Any], Any] | None = None,
+) -> tuple[list, list[dict], dict]:
+    """Runs `n_tells` batched updates of every group, checkpointing after each.
+
+    Args:
+      groups: learner groups; group g's update is compiled once for its S_g learners.
+      n_tells: number of `tell` calls (rollouts = n_tells * (K - sigma)).
+      out, cfg: results folder and the run's config (hashed into the checkpoint).
+      resume_from: checkpoint path from `prepare_folder`, or None.
+      progress: show a tqdm bar over updates with the current best cost.
+      mesh: optional `jax.sharding.Mesh` with axis "learners": shard every group over it.
+      final_eval: after the last update run each group's update once more (same compiled
+        call, key fold_in(seed, n_tells)) and keep only its noise-free evaluation: the
+        cost of the final policy, as rows with phase "final". The states are discarded.
+      place: optional extra function placing batched pytrees (ignored with a mesh).
+
+    Returns:
+      (final states per group (host, unpadded), all rows, timing dict).
+    """
+    from tqdm.auto import tqdm
+
+    n_dev = 1 if mesh is None else int(mesh.devices.size)
+    put, fetch = _placer(mesh)
+    if mesh is None and place is not None:
+        put = place
+    writer = jax.process_index() == 0
+    sizes = [len(g.seeds) for g in groups]
+    pads = [(-s) % n_dev for s in sizes]
+
+    def tree_of(states_list):
+        return states_list[0] if len(states_list) == 1 else tuple(states_list)
+
+    host_states = [jax.device_get(g.states) for g in groups]
+    rows: list[dict] = []
+    start = 0
+    if resume_from is not None:
+        loaded, meta = checkpoint.load(resume_from, tree_of(host_states))
+        host_states = [loaded] if len(groups) == 1 else list(loaded)
+        rows, start = meta["rows"], int(meta["n_done"])
+
+    donate = (0,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
+    steps, states, cparams, bases, labels = [], [], [], [], []
+    for g, hs, n_pad in zip(groups, host_states, pads):
+        # keys travel as raw key data (uint32), so they shard like any other array
+        f = jax.vmap(lambda st, cp, kd, u=g.update: u(st, cp, jax.random.wrap_key_data(kd)))
+        if mesh is not None:
+            from jax.sharding import PartitionSpec as P
+
+            # check_vma off: MJX's solver is not written for varying-axis typing, and an update
+            # has no collectives (every learner is independent)
+            f = jax.shard_map(f, mesh=mesh, in_specs=P(AXIS), out_specs=P(AXIS), check_vma=False)
+        steps.append(jax.jit(f, donate_argnums=donate))
+        states.append(put(_pad(hs, n_pad)))
+        cparams.append(put(_pad(jax.device_get(g.cost_params), n_pad)))
+        seeds = list(g.seeds) + [g.seeds[-1]] * n_pad
+        bases.append(np.stack([np.asarray(jax.random.key_data(jax.random.key(s))) for s in seeds]))
+        labels.append(list(g.labels) + [None] * n_pad)
+
+    def keys_at(base, n):
+        return put(np.asarray(jax.vmap(lambda k: jax.random.key_data(
+            jax.random.fold_in(jax.random.wrap_key_data(k), n)))(jnp.asarray(base))))
+
+    def unpad(tree, s):
+        return jax.tree.map(lambda a: np.asarray(a)[:s], tree)
+
+    timing = {"first_call_s": [None] * len(groups), "run_s": 0.0, "updates_timed": 0}
+    bar = tqdm(range(start, n_tells), total=n_tells, initial=start,
+               disable=not (progress and writer), desc="C-PI2 updates", unit="upd")
+    for n in bar:
+        new_rows, t_upd = [], 0.0
+        for gi, step in enumerate(steps):
+            t0 = time.perf_counter()
+            states[gi], info = step(states[gi], cparams[gi], keys_at(bases[gi], n))
+            jax.block_until_ready(info.eval_cost)
+            dt = time.perf_counter() - t0
+            if timing["first_call_s"][gi] is None:
+                timing["first_call_s"][gi] = dt  # compile + one update
+            else:
+                t_upd += dt
+            host, info = fetch((states[gi], info))
+            n_new = np.asarray(info.cpi2.cost).shape[1]
+            new_rows += row_dicts(n + 1, np.asarray(host.n_rollouts) - n_new, host.n_updates, info,
+                                  labels[gi])
+            host_states[gi] = unpad(host, sizes[gi])
+        if n > start:
+            timing["run_s"] += t_upd
+            timing["updates_timed"] += 1
+        rows += new_rows
+        if writer:
+            checkpoint.save(os.path.join(out, CKPT), tree_of(host_states),
+                            meta={"config_hash": config_hash(cfg), "n_done": n + 1, "rows": rows})
+        best = min((r["cost"] for r in new_rows if np.isfinite(r["cost"])), default=float("nan"))
+        bar.set_postfix(best_cost=f"{best:.4g}")
+    bar.close()
+
+    if final_eval:
+        for gi, step in enumerate(steps):
+            st = put(_pad(host_states[gi], pads[gi]))
+            _, info = step(st, cparams[gi], keys_at(bases[gi], n_tells))
+            info = fetch(info)
+            hs = _pad(host_states[gi], pads[gi])
+            rows += row_dicts(n_tells + 1, hs.n_rollouts, hs.n_updates, info, labels[gi], final=True)
+    timing["first_call_s"] = [t for t in timing["first_call_s"] if t is not None]
+    return host_states, rows, timing
 
 
 def run_learners(
@@ -95,53 +266,15 @@ def run_learners(
     resume_from: str | None = None,
     progress: bool = True,
     place: Callable[[Any], Any] | None = None,
+    mesh=None,
 ) -> tuple[Any, list[dict], dict]:
-    """Runs `n_tells` batched updates of S learners, checkpointing after each.
-
-    Args:
-      update: single-learner `(state, cost_params, key) -> (state, UpdateInfo)`.
-      states: learner states with a leading S axis.
-      cost_params: cost parameters with a leading S axis.
-      seeds: S ints, one per learner.
-      labels: S dicts of config values written into each result row.
-      n_tells: number of `tell` calls (rollouts = n_tells * (K - sigma)).
-      out, cfg: results folder and the run's config (hashed into the checkpoint).
-      resume_from: checkpoint path from `prepare_folder`, or None.
-      place: optional function placing batched pytrees on devices (sharding).
+    """One group of learners (the `push` experiment); see `run_groups`.
 
     Returns:
-      (final states, all rows, timing dict).
+      (final states (host), all rows, timing dict with a scalar first_call_s).
     """
-    from tqdm.auto import tqdm
-
-    rows: list[dict] = []
-    start = 0
-    if resume_from is not None:
-        states, meta = checkpoint.load(resume_from, states)
-        rows, start = meta["rows"], int(meta["n_done"])
-    place = place or (lambda x: x)
-    states, cost_params = place(states), place(cost_params)
-    base = jnp.stack([jax.random.key_data(jax.random.key(s)) for s in seeds])
-    donate = (0,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
-    step = jax.jit(jax.vmap(update, in_axes=(0, 0, 0)), donate_argnums=donate)
-    timing = {"first_call_s": None, "run_s": 0.0, "updates_timed": 0}
-    bar = tqdm(range(start, n_tells), total=n_tells, initial=start, disable=not progress,
-               desc="C-PI2 updates", unit="upd")
-    for n in bar:
-        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.wrap_key_data(k), n))(base)
-        t0 = time.perf_counter()
-        states, info = step(states, cost_params, place(keys))
-        jax.block_until_ready(info.eval_cost)
-        dt = time.perf_counter() - t0
-        if timing["first_call_s"] is None:
-            timing["first_call_s"] = dt  # compile + one update
-        else:
-            timing["run_s"] += dt
-            timing["updates_timed"] += 1
-        rows += row_dicts(n, states, info, labels)
-        checkpoint.save(os.path.join(out, CKPT), states,
-                        meta={"config_hash": config_hash(cfg), "n_done": n + 1, "rows": rows})
-        best = min(r["cost"] for r in rows[-len(labels):])
-        bar.set_postfix(best_cost=f"{best:.4g}")
-    bar.close()
-    return states, rows, timing
+    out_states, rows, timing = run_groups(
+        [Group(update, states, cost_params, list(seeds), list(labels))], n_tells, out, cfg,
+        resume_from, progress, mesh=mesh, place=place)
+    timing["first_call_s"] = timing["first_call_s"][0] if timing["first_call_s"] else None
+    return out_states[0], rows, timing

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             mod = importlib.import_module(modname)
         except ModuleNotFoundError as e:  # an experiment not built yet must not break the others
-            if e.name != modname:
+            if e.name is None or not modname.startswith(e.name):  # the module or a parent package
                 raise
             continue
         modules[name] = mod

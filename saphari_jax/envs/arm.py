@@ -453,8 +453,10 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
         )
     m = mj_model(config)
     ix = arm_indices(m)
-    mx = mjx.put_model(m)
-    data0 = mjx.make_data(mx)
+    # local device: under jax.distributed, jax.devices()[0] belongs to process 0 only
+    dev = jax.local_devices()[0]
+    mx = mjx.put_model(m, device=dev)
+    data0 = mjx.make_data(mx, device=dev)
     dtype = data0.qpos.dtype
     qpos_start = np.asarray(m.key_qpos[m.key("start").id])  # (nq,) box pose + IK joint angles
     n_sub = config.n_substeps

@@ -181,10 +181,12 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     qadr, dadr = pusher_indices(m)
     x0 = jnp.asarray(m.body_pos[m.body("pusher").id])  # (3,) m, pusher position at qpos = 0
     gcomp = jnp.asarray([0.0, 0.0, config.pusher_mass * -m.opt.gravity[2]])  # (3,) N
-    mx = mjx.put_model(m)
+    # local device: under jax.distributed, jax.devices()[0] belongs to process 0 only
+    dev = jax.local_devices()[0]
+    mx = mjx.put_model(m, device=dev)
     # make_data keeps scan-carry dtypes stable. No mjx.forward here: step computes it, observe
     # reads only qpos/qvel, and an eager (or separately jitted) forward costs 10-35 s.
-    data0 = mjx.make_data(mx)
+    data0 = mjx.make_data(mx, device=dev)
     dtype = data0.qpos.dtype
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps

@@ -1,0 +1,508 @@
+"""`saphari-jax sweep`: sweeps of C-PI2 hyperparameters on the pushing task, whole learners
+side by side, sharded over every device JAX sees, checkpointed after every update.
+
+A sweep is a set of settings (a cartesian grid, or an explicit list) over the swept keys
+(`SWEEPABLE`: xi_x, p_factor, decay, h_lambda, noise_model and the cost weights) times a
+list of seeds; every (setting, seed) pair is one whole learner. The task is the `push`
+experiment's (`push.PushConfig`, its defaults unless `base` overrides them).
+
+Compiles: xi_x, p_factor, decay and h_lambda live in each learner's `CPI2Hyper` and the
+cost weights in its `PushingWeights` (arrays), so learners differing only in those share
+one traced program: a sweep of 64 such learners is one compile and one batched call per
+update. `noise_model` changes the traced program (it is static), so learners are grouped
+by noise model: one compile, and one batched call per update, per noise model.
+
+Config file (JSON; every key optional)::
+
+    {"base": {"total_rollouts": 20, "physics": {"duration": 1.0}},   # PushConfig overrides
+     "grid": {"xi_x": [0.005, 0.01, 0.02], "noise_model": ["psd"]},  # cartesian product
+     "seeds": [0, 1, 2]}
+
+or `"settings": [{"xi_x": 0.005, "p_factor": 0.01}, {"xi_x": 0.02}]` instead of `grid`
+(an explicit list; keys a setting leaves out take the base value). Command-line axes
+(`--xi-x 0.005 0.01 ...`) replace the file's axes of the same name; `--zip` pairs the
+axes element-wise instead of crossing them.
+
+Outputs in `--out`: results.csv (one row per learner and update, plus a `final` row per
+learner for the final policy), learning_curves.png, final_cost.png, summary.json,
+config.json and the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import itertools
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from experiments import push, runner
+
+HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
+WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "v_target")  # PushingWeights
+SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
+NOISE_MODELS = ("psd", "sym_proj")
+TOP_KEYS = ("base", "grid", "settings", "seeds")
+# two-sided 95 % quantiles of Student's t, df = 1..30 (df > 30: the normal 1.96)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A sweep: base task config, settings (grid or list) and seeds."""
+
+    base: dict = dataclasses.field(default_factory=dict)  # PushConfig overrides
+    grid: dict = dataclasses.field(default_factory=dict)  # swept key -> list of values
+    settings: list | None = None  # explicit list of settings (dicts), instead of `grid`
+    seeds: tuple | None = None  # one learner per seed and setting; None: the base's seeds
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SweepConfig":
+        if not isinstance(d, dict):
+            raise ValueError(f"sweep config: expected a JSON object, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(TOP_KEYS))
+        if unknown:
+            raise ValueError(f"sweep config: unknown key(s) {unknown}; allowed: {list(TOP_KEYS)} "
+                             f"(swept keys go under 'grid' or 'settings')")
+        d = dict(d)
+        if d.get("seeds") is not None:
+            d["seeds"] = tuple(d["seeds"])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["seeds"] = None if self.seeds is None else list(self.seeds)
+        return d
+
+    def push_config(self, setting: dict | None = None) -> push.PushConfig:
+        """The PushConfig of one setting (base + setting), validated."""
+        d = dict(self.base)
+        d.update(setting or {})
+        d["seeds"] = list(self.seed_list())
+        return push.PushConfig.from_dict(d).validate()
+
+    def seed_list(self) -> tuple:
+        if self.seeds is not None:
+            return self.seeds
+        return tuple(self.base.get("seeds", push.PushConfig().seeds))
+
+    def setting_list(self) -> list[dict]:
+        """Every setting as a dict of the swept keys that vary (grid order: last key fastest)."""
+        if self.settings is not None:
+            if self.grid:
+                raise ValueError("sweep config: give 'grid' or 'settings', not both")
+            return [dict(s) for s in self.settings]
+        keys = list(self.grid)
+        return [dict(zip(keys, vals)) for vals in itertools.product(*(self.grid[k] for k in keys))]
+
+    def validate(self) -> "SweepConfig":
+        """Checks everything on the host (no JAX); raises ValueError naming the bad entry."""
+        if not isinstance(self.base, dict):
+            raise ValueError("sweep config: 'base' must be an object of PushConfig fields")
+        push.PushConfig.from_dict(self.base)  # unknown base keys; base may fix a swept key
+        if not isinstance(self.grid, dict):
+            raise ValueError("sweep config: 'grid' must map swept keys to lists of values")
+        for k, vals in self.grid.items():
+            if k not in SWEEPABLE:
+                raise ValueError(f"sweep config: unknown grid key {k!r}; allowed: {list(SWEEPABLE)}")
+            if not isinstance(vals, (list, tuple)):
+                raise ValueError(f"sweep config: grid[{k!r}] must be a list of values, got {vals!r}")
+            if len(vals) == 0:
+                raise ValueError(f"sweep config: grid[{k!r}] is empty: the grid holds no setting")
+        if self.settings is not None:
+            if not isinstance(self.settings, (list, tuple)) or len(self.settings) == 0:
+                raise ValueError("sweep config: 'settings' is empty: the sweep holds no setting")
+            for i, s in enumerate(self.settings):
+                if not isinstance(s, dict):
+                    raise ValueError(f"sweep config: settings[{i}] must be an object, got {s!r}")
+                unknown = sorted(set(s) - set(SWEEPABLE))
+                if unknown:
+                    raise ValueError(f"sweep config: settings[{i}] has unknown key(s) {unknown}; "
+                                     f"allowed: {list(SWEEPABLE)}")
+        seeds = self.seed_list()
+        if len(seeds) == 0:
+            raise ValueError("sweep config: 'seeds' is empty: the sweep holds no learner")
+        if any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
+            raise ValueError(f"sweep config: seeds={list(seeds)!r}; allowed: non-negative ints")
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"sweep config: seeds={list(seeds)!r} repeat a seed")
+        settings = self.setting_list()
+        if not settings:
+            raise ValueError("sweep config: the grid holds no setting")
+        for s in settings:
+            for k, v in s.items():
+                if k == "noise_model":
+                    if v not in NOISE_MODELS:
+                        raise ValueError(f"sweep config: setting {s}: noise_model={v!r}; allowed: "
+                                         f"{list(NOISE_MODELS)}")
+                elif isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise ValueError(f"sweep config: setting {s}: {k}={v!r} is not a number")
+            try:
+                self.push_config(s)
+            except ValueError as e:
+                raise ValueError(f"sweep config: setting {s}: {e}") from None
+        canon = [json.dumps(s, sort_keys=True) for s in settings]
+        if len(set(canon)) != len(canon):
+            raise ValueError("sweep config: the settings repeat a setting")
+        return self
+
+    def learners(self) -> list[dict]:
+        """One label per learner: learner index, setting index, seed and every swept value."""
+        out = []
+        for j, s in enumerate(self.setting_list()):
+            pc = self.push_config(s)
+            for seed in self.seed_list():
+                lab = {"learner": len(out), "setting": j, "seed": int(seed)}
+                lab.update({k: getattr(pc, k) for k in SWEEPABLE})
+                out.append(lab)
+        return out
+
+    def hash_dict(self) -> dict:
+        """What the results depend on (hashed into the checkpoint)."""
+        return {"kind": "sweep", "base": self.push_config().to_dict() | {"seeds": None},
+                "settings": self.setting_list(), "seeds": list(self.seed_list())}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="results/sweep", help="results folder (default: %(default)s)")
+    p.add_argument("--config", help="JSON sweep config: {base, grid | settings, seeds}")
+    for k in HYPER + WEIGHTS:
+        p.add_argument("--" + k.replace("_", "-"), type=float, nargs="+", metavar="V",
+                       help=f"values of {k} (an axis of the grid)")
+    p.add_argument("--noise-model", nargs="+", choices=list(NOISE_MODELS), help="noise models (static: one compile each)")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds: every setting runs once per seed")
+    p.add_argument("--zip", action="store_true",
+                   help="pair the grid's axes element-wise (an explicit list) instead of crossing them")
+    p.add_argument("--rollouts", type=int, help="total rollouts per learner (base total_rollouts; default 150)")
+    p.add_argument("--duration", type=float, help="s, rollout length (base physics.duration; default 10)")
+    p.add_argument("--base", action="append", default=[], metavar="KEY=JSON",
+                   help="override one PushConfig field, e.g. --base demo_t_move=0.8 (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--print-config", action="store_true", help="print the effective sweep and exit")
+    p.add_argument("--cpu-devices", type=int, help="split the host CPU into N JAX devices (testing sharding)")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize (one process per host)")
+    p.add_argument("--coordinator", help="with --distributed: host:port of process 0 (else auto-detected)")
+    p.add_argument("--num-processes", type=int, help="with --distributed: number of processes")
+    p.add_argument("--process-id", type=int, help="with --distributed: this process's index")
+
+
+def config_from_args(args) -> SweepConfig:
+    d: dict = {}
+    if args.config:
+        with open(args.config) as f:
+            d = json.load(f)
+        if not isinstance(d, dict):
+            raise ValueError(f"sweep config {args.config}: expected a JSON object")
+    d = dict(d)
+    base = dict(d.get("base") or {})
+    for item in args.base:
+        if "=" not in item:
+            raise ValueError(f"--base {item!r}: expected KEY=JSON")
+        k, v = item.split("=", 1)
+        try:
+            base[k] = json.loads(v)
+        except json.JSONDecodeError:
+            base[k] = v
+    if args.rollouts is not None:
+        base["total_rollouts"] = args.rollouts
+    if args.duration is not None:
+        base["physics"] = dict(base.get("physics") or {}, duration=args.duration)
+    d["base"] = base
+    grid = dict(d.get("grid") or {})
+    for k in SWEEPABLE:
+        v = getattr(args, k, None)
+        if v is not None:
+            grid[k] = list(v)
+    if args.seeds is not None:
+        d["seeds"] = args.seeds
+    if args.zip:
+        if d.get("settings") is not None:
+            raise ValueError("--zip: the config already gives an explicit 'settings' list")
+        lens = {k: len(v) for k, v in grid.items()}
+        if len(set(lens.values())) > 1:
+            raise ValueError(f"--zip: every axis needs the same number of values, got {lens}")
+        n = next(iter(lens.values()), 0)
+        d["settings"] = [{k: grid[k][i] for k in grid} for i in range(n)] if grid else []
+        grid = {}
+    d["grid"] = grid
+    return SweepConfig.from_dict(d).validate()
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, OSError) as e:  # bad values, bad JSON, a missing config file
+        print(f"saphari-jax sweep: error: {e}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
+                          "n_settings": len(cfg.setting_list())}, indent=1))
+        return 0
+    try:
+        return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
+                   plots=not args.no_plots, cpu_devices=args.cpu_devices,
+                   distributed=args.distributed, coordinator=args.coordinator,
+                   num_processes=args.num_processes, process_id=args.process_id)
+    except ValueError as e:
+        print(f"saphari-jax sweep: error: {e}", file=sys.stderr)
+        return 2
+
+
+def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
+                 process_id=None):
+    """Starts the JAX backend (optionally multi-process) and returns the learner mesh."""
+    import jax
+
+    if cpu_devices:
+        jax.config.update("jax_num_cpu_devices", int(cpu_devices))
+    if distributed:
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                                   process_id=process_id)
+    jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
+    devices = jax.devices()
+    return jax.make_mesh((len(devices),), (runner.AXIS,), devices=devices)
+
+
+def build_groups(cfg: SweepConfig):
+    """One runner.Group per noise model: its learners' states, cost weights, seeds, labels."""
+    import jax
+    import jax.numpy as jnp
+
+    from saphari_jax.costs import pushing_weights
+    from saphari_jax.cpi2 import CPI2Hyper, validate_hyper
+    from saphari_jax.envs import pushing
+    from saphari_jax.learn import make_update
+
+    labels = cfg.learners()
+    models = list(dict.fromkeys(lab["noise_model"] for lab in labels))
+    groups = []
+    for model in models:
+        labs = [lab for lab in labels if lab["noise_model"] == model]
+        seeds = sorted({lab["seed"] for lab in labs})
+        pc = dataclasses.replace(cfg.push_config({"noise_model": model}), seeds=tuple(seeds))
+        env, basis, cost, learner, _, theta_b, _ = push.build(pc)
+        dt = basis.h.dtype
+        idx = np.asarray([seeds.index(lab["seed"]) for lab in labs])
+        theta = jax.tree.map(lambda a: a[idx], theta_b)
+        h = CPI2Hyper(*(jnp.asarray([lab[k] for lab in labs], dt) for k in HYPER))
+        validate_hyper(h)
+        states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
+        xg = jnp.asarray(pushing.X_GOAL)
+        ws = [pushing_weights(xg, (0.0, lab["v_target"], 0.0), *(lab[k] for k in WEIGHTS[:-1]), dtype=dt)
+              for lab in labs]
+        w = jax.tree.map(lambda *a: jnp.stack(a), *ws)
+        groups.append(runner.Group(make_update(learner, env, basis, cost), states, w,
+                                   [lab["seed"] for lab in labs], labs))
+    return groups, pc
+
+
+def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True, plots: bool = True,
+        cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
+        process_id=None) -> int:
+    """Runs the sweep and writes every output into `out`."""
+    cfg.validate()
+    hcfg = cfg.hash_dict()
+    resume_from = runner.prepare_folder(out, hcfg, resume)  # before any compile
+    t_start = time.perf_counter()
+    mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
+    import jax
+
+    writer = jax.process_index() == 0
+    if writer:
+        os.makedirs(out, exist_ok=True)
+    groups, pc = build_groups(cfg)
+    t_build = time.perf_counter() - t_start
+    _, rows, timing = runner.run_groups(groups, pc.n_tells, out, hcfg, resume_from, progress,
+                                        mesh=mesh, final_eval=True)
+    rows.sort(key=lambda r: (r["learner"], r["tell"]))
+    timing.update(build_s=t_build, total_s=time.perf_counter() - t_start)
+    devices = {"backend": jax.default_backend(), "n_devices": jax.device_count(),
+               "n_processes": jax.process_count(),
+               "device_kind": jax.devices()[0].device_kind}
+    if writer:
+        summary = write_outputs(out, cfg, rows, timing, devices, plots)
+        print_summary(summary, out)
+    return 0
+
+
+def _ci95(x: np.ndarray) -> float:
+    n = len(x)
+    if n < 2:
+        return float("nan")
+    t = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
+    return float(t * np.std(x, ddof=1) / math.sqrt(n))
+
+
+def noise_axis(settings: list[dict]) -> str:
+    """The swept key plotted as the noise level: xi_x if it varies, else the first numeric one."""
+    varying = [k for k in SWEEPABLE if len({json.dumps(s.get(k)) for s in settings}) > 1]
+    for k in ("xi_x",) + tuple(k for k in varying if k != "noise_model"):
+        if k in varying:
+            return k
+    return "xi_x"
+
+
+def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
+    final = [r for r in rows if r["phase"] == "final"]
+    first = {r["learner"]: r for r in rows if r["tell"] == 1}
+    out = []
+    for j, s in enumerate(cfg.setting_list()):
+        fr = sorted((r for r in final if r["setting"] == j), key=lambda r: r["seed"])
+        c = np.asarray([r["cost"] for r in fr], float)
+        c0 = np.asarray([first[r["learner"]]["cost"] for r in fr], float)
+        bad = ~np.isfinite(c)
+        cf = np.where(bad, np.inf, c)
+        vals = {k: fr[0][k] for k in SWEEPABLE}
+        out.append({
+            "setting": j, "values": vals, "swept": s, "seeds": [r["seed"] for r in fr],
+            "final_cost": c.tolist(), "cost_mean": float(np.mean(cf)),
+            "cost_std": float(np.std(cf, ddof=1)) if len(c) > 1 else 0.0,
+            "cost_ci95": _ci95(cf), "cost_min": float(np.min(cf)), "cost_max": float(np.max(cf)),
+            "cost_cv": float(np.std(cf) / np.mean(cf)) if np.all(np.isfinite(cf)) else float("inf"),
+            "improvement_mean": float(np.mean(c0 / cf)),
+            "vel_err_mean": float(np.mean([r["vel_err"] for r in fr])),
+            "f_ext_mean": float(np.mean([r["f_ext"] for r in fr])),
+            "k_eig_mean": [float(np.mean([r[f"k_eig_{i}"] for r in fr])) for i in range(3)],
+            "n_nonfinite": int(np.sum(bad)),
+            "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),
+        })
+    return out
+
+
+def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True) -> dict:
+    fields = list(rows[0].keys())
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with open(os.path.join(out, "results.csv"), "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=fields)
+        wr.writeheader()
+        wr.writerows(rows)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump({"sweep": cfg.to_dict(), "effective_base": cfg.push_config().to_dict()}, f, indent=1)
+    table = _setting_table(cfg, rows)
+    best = min(table, key=lambda t: t["cost_mean"])
+    robust = min(table, key=lambda t: t["cost_max"])
+    rank_by_seed = []
+    for i, seed in enumerate(best["seeds"]):
+        order = sorted(table, key=lambda t: t["final_cost"][i] if np.isfinite(t["final_cost"][i]) else np.inf)
+        rank_by_seed.append(1 + [t["setting"] for t in order].index(best["setting"]))
+    summary = {
+        "best": best,
+        "best_robustness": {
+            "cost_std_over_seeds": best["cost_std"], "cost_ci95": best["cost_ci95"],
+            "cost_cv": best["cost_cv"], "worst_seed_cost": best["cost_max"],
+            "rank_per_seed": rank_by_seed,  # rank of the best setting among all settings, per seed
+        },
+        "most_robust_worst_case": {"setting": robust["setting"], "swept": robust["swept"],
+                                   "worst_seed_cost": robust["cost_max"], "cost_mean": robust["cost_mean"]},
+        "n_settings": len(table), "n_seeds": len(cfg.seed_list()), "n_learners": len(table) * len(cfg.seed_list()),
+        "noise_axis": noise_axis(cfg.setting_list()),
+        "settings": sorted(table, key=lambda t: t["cost_mean"]),
+        "devices": devices,
+        "timing_s": timing,
+    }
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1, default=float)
+    if plots:
+        plot(out, cfg, rows, table, summary["noise_axis"])
+    return summary
+
+
+def _others_label(vals: dict, varying: list[str], skip: str) -> str:
+    return ", ".join(f"{k}={vals[k]}" for k in varying if k != skip) or "mean over seeds"
+
+
+def plot(out, cfg: SweepConfig, rows, table, axis: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    varying = [k for k in SWEEPABLE if len({json.dumps(t["values"][k]) for t in table}) > 1]
+    levels = sorted({t["values"][axis] for t in table})
+    n_tells = max(r["tell"] for r in rows)
+    by_setting: dict[int, np.ndarray] = {}
+    rolls = np.zeros(n_tells)
+    seeds = list(cfg.seed_list())
+    for t in table:
+        by_setting[t["setting"]] = np.full((len(seeds), n_tells), np.nan)
+    for r in rows:
+        by_setting[r["setting"]][seeds.index(r["seed"]), r["tell"] - 1] = r["cost"]
+        rolls[r["tell"] - 1] = r["rollouts"]
+    positive = all(r["cost"] > 0 for r in rows if np.isfinite(r["cost"]))
+    others = sorted({_others_label(t["values"], varying, axis) for t in table})
+    colour = {o: f"C{i % 10}" for i, o in enumerate(others)}
+
+    ncol = min(len(levels), 3)
+    nrow = math.ceil(len(levels) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False, sharey=True)
+    for ax, lev in zip(axes.ravel(), levels):
+        for t in table:
+            if t["values"][axis] != lev:
+                continue
+            c = by_setting[t["setting"]]
+            o = _others_label(t["values"], varying, axis)
+            mean = np.nanmean(c, axis=0)
+            lo, hi = np.nanmin(c, axis=0), np.nanmax(c, axis=0)
+            ax.plot(rolls, mean, "-", color=colour[o], lw=1.5, label=o)
+            ax.fill_between(rolls, lo, hi, color=colour[o], alpha=0.2)
+        ax.set(title=f"{axis} = {lev}", xlabel="rollouts")
+        if positive:
+            ax.set_yscale("log")
+    for ax in axes.ravel()[len(levels):]:
+        ax.set_visible(False)
+    axes[0, 0].set_ylabel("cost of the noise-free policy")
+    axes[0, 0].legend(fontsize=7, title=f"mean, band: min-max over {len(seeds)} seeds", title_fontsize=7)
+    fig.suptitle("C-PI² sweep on pushing: learning curves")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "learning_curves.png"), dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for o in others:
+        ts = sorted((t for t in table if _others_label(t["values"], varying, axis) == o),
+                    key=lambda t: t["values"][axis])
+        x = np.asarray([t["values"][axis] for t in ts], float)
+        m = np.asarray([t["cost_mean"] for t in ts])
+        ci = np.nan_to_num(np.asarray([t["cost_ci95"] for t in ts]))
+        ax.plot(x, m, "o-", color=colour[o], label=o)
+        ax.fill_between(x, m - ci, m + ci, color=colour[o], alpha=0.2)
+        for t in ts:
+            ax.scatter([t["values"][axis]] * len(t["final_cost"]), t["final_cost"], s=8,
+                       color=colour[o], alpha=0.5)
+    xs = [t["values"][axis] for t in table]
+    if min(xs) > 0 and max(xs) / min(xs) >= 10:
+        ax.set_xscale("log")
+    if positive:
+        ax.set_yscale("log")
+    ax.set(xlabel=axis, ylabel="final cost (noise-free policy)",
+           title=f"final cost: mean ± 95 % CI over {len(seeds)} seeds")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "final_cost.png"), dpi=110)
+    plt.close(fig)
+
+
+def print_summary(summary: dict, out: str) -> None:
+    b, rob = summary["best"], summary["best_robustness"]
+    t = summary["timing_s"]
+    print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "
+          f"{summary['n_seeds']} seeds) on {summary['devices']['n_devices']} "
+          f"{summary['devices']['backend']} device(s), {t['total_s']:.0f} s total")
+    print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} "
+          f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over seeds, "
+          f"worst seed {rob['worst_seed_cost']:.4g}, rank per seed {rob['rank_per_seed']}, "
+          f"improvement {b['improvement_mean']:.2f}x")
+    r = summary["most_robust_worst_case"]
+    print(f"lowest worst-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")
