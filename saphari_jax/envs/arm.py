@@ -55,6 +55,7 @@ from mujoco import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
+from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
@@ -121,30 +122,9 @@ class ArmConfig:
 
     def validate(self) -> "ArmConfig":
         """Raises ValueError naming the first field out of its allowed range."""
-
-        def check(name, ok, allowed):
-            if not ok:
-                raise ValueError(
-                    f"ArmConfig.{name} = {getattr(self, name)!r} is out of range; allowed: {allowed}"
-                )
-
-        def num(name, lo, hi, lo_open=True):
-            v = getattr(self, name)
-            good = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
-            good = good and (v > lo if lo_open else v >= lo) and v <= hi
-            check(name, good, f"{'(' if lo_open else '['}{lo}, {hi}]")
-
-        def integer(name, lo, hi):
-            v = getattr(self, name)
-            check(name, isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"integer in [{lo}, {hi}]")
-
-        def point(name):
-            v = getattr(self, name)
-            try:
-                a = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                a = np.zeros(0)
-            check(name, a.shape == (3,) and bool(np.all(np.isfinite(a))), "3 finite numbers (m)")
+        c = FieldChecker(self, "ArmConfig")
+        check, num, integer = c.check, c.num, c.integer
+        point = c.point
 
         num("box_mass", 0, 50)
         num("box_friction", 0, 2)

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env, Obs
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
@@ -76,22 +77,8 @@ class PushingConfig:
 
     def validate(self) -> "PushingConfig":
         """Raises ValueError naming the first field out of its allowed range."""
-
-        def check(name, ok, allowed):
-            if not ok:
-                raise ValueError(
-                    f"PushingConfig.{name} = {getattr(self, name)!r} is out of range; allowed: {allowed}"
-                )
-
-        def num(name, lo, hi, lo_open=True):
-            v = getattr(self, name)
-            good = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
-            good = good and (v > lo if lo_open else v >= lo) and v <= hi
-            check(name, good, f"{'(' if lo_open else '['}{lo}, {hi}]")
-
-        def integer(name, lo, hi):
-            v = getattr(self, name)
-            check(name, isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"integer in [{lo}, {hi}]")
+        c = FieldChecker(self, "PushingConfig")
+        check, num, integer = c.check, c.num, c.integer
 
         num("box_mass", 0, 50)
         num("box_friction", 0, 2)
