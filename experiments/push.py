@@ -52,6 +52,7 @@ class PushConfig:
     w_goal: float = 5e5
     v_target: float = 0.1  # m/s in x2
     robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
+    backend: str = "mjx"  # "mjx" (any device) or "native" (MuJoCo C across CPU threads; pusher only)
     physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig / ArmConfig overrides
 
     @classmethod
@@ -100,6 +101,8 @@ class PushConfig:
             bad("n_basis", "an int >= 3")
         if self.robot not in ROBOTS:
             bad("robot", sorted(ROBOTS))
+        if self.backend not in ("mjx", "native") or (self.backend == "native" and self.robot != "pusher"):
+            bad("backend", "'mjx', or 'native' with robot 'pusher'")
         self.physics_config()  # validates the physics overrides
         return self
 
@@ -131,6 +134,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rollouts", type=int, help="total rollouts per learner (default 150)")
     p.add_argument("--noise-model", choices=["psd", "sym_proj"])
     p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
+    p.add_argument("--backend", choices=["mjx", "native"],
+                   help="mjx (default, any device) or native (MuJoCo C on CPU threads, faster on a laptop)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
@@ -149,6 +154,8 @@ def config_from_args(args) -> PushConfig:
         d["noise_model"] = args.noise_model
     if getattr(args, "robot", None):
         d["robot"] = args.robot
+    if getattr(args, "backend", None):
+        d["backend"] = args.backend
     return PushConfig.from_dict(d).validate()
 
 
@@ -213,6 +220,11 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
 
     env, basis, cost, learner, states, theta0, w = build(cfg)
     update = make_update(learner, env, basis, cost)
+    native_update = None
+    if cfg.backend == "native":
+        from saphari_jax.native import make_native_update
+
+        native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
     labels = [{"seed": s, "noise_model": cfg.noise_model, "xi_x": cfg.xi_x, "p_factor": cfg.p_factor}
               for s in cfg.seeds]
     t_build = time.perf_counter() - t_start
@@ -226,7 +238,8 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
     t_eval_first = time.perf_counter() - t0
 
     states, rows, timing = runner.run_learners(update, states, w, list(cfg.seeds), labels,
-                                               cfg.n_tells, out, cfg.to_dict(), resume_from, progress)
+                                               cfg.n_tells, out, cfg.to_dict(), resume_from, progress,
+                                               batched_update=native_update)
     t0 = time.perf_counter()
     c_final, res_final = evalf(states.theta, w)
     jax.block_until_ready(c_final)

@@ -72,6 +72,8 @@ class Group(NamedTuple):
     cost_params: Any  # cost parameters, leading axis S_g
     seeds: list  # S_g ints
     labels: list  # S_g dicts of config values written into each result row
+    batched_update: Any = None  # optional host-side (states, cost_params, keys) -> (states, info)
+    # for all S_g learners at once (the native CPU backend); replaces jit(vmap(update))
 
 
 def row_dicts(tell: int, n_roll, n_upd, info, labels: list, final: bool = False) -> list[dict]:
@@ -192,6 +194,18 @@ def run_groups(
     steps, states, cparams, bases, labels = [], [], [], [], []
     for g, hs, n_pad in zip(groups, host_states, pads):
         # keys travel as raw key data (uint32), so they shard like any other array
+        if g.batched_update is not None:
+            if mesh is not None and n_dev > 1:
+                raise ValueError("the native backend runs on CPU threads; it cannot be sharded "
+                                 "over devices (use the MJX backend)")
+            steps.append(lambda st, cp, kd, u=g.batched_update:
+                         u(st, cp, jax.vmap(jax.random.wrap_key_data)(jnp.asarray(kd))))
+            states.append(put(_pad(hs, n_pad)))
+            cparams.append(put(_pad(jax.device_get(g.cost_params), n_pad)))
+            seeds = list(g.seeds) + [g.seeds[-1]] * n_pad
+            bases.append(np.stack([np.asarray(jax.random.key_data(jax.random.key(s))) for s in seeds]))
+            labels.append(list(g.labels) + [None] * n_pad)
+            continue
         f = jax.vmap(lambda st, cp, kd, u=g.update: u(st, cp, jax.random.wrap_key_data(kd)))
         if mesh is not None:
             from jax.sharding import PartitionSpec as P
@@ -267,6 +281,7 @@ def run_learners(
     progress: bool = True,
     place: Callable[[Any], Any] | None = None,
     mesh=None,
+    batched_update: Callable | None = None,
 ) -> tuple[Any, list[dict], dict]:
     """One group of learners (the `push` experiment); see `run_groups`.
 
@@ -274,7 +289,7 @@ def run_learners(
       (final states (host), all rows, timing dict with a scalar first_call_s).
     """
     out_states, rows, timing = run_groups(
-        [Group(update, states, cost_params, list(seeds), list(labels))], n_tells, out, cfg,
+        [Group(update, states, cost_params, list(seeds), list(labels), batched_update)], n_tells, out, cfg,
         resume_from, progress, mesh=mesh, place=place)
     timing["first_call_s"] = timing["first_call_s"][0] if timing["first_call_s"] else None
     return out_states[0], rows, timing

@@ -119,3 +119,14 @@ def test_arm_robot_config():
     far = push.PushConfig.from_dict({"robot": "arm", "physics": {"x_goal": [0.5, 2.0, 0.05]}}).validate()
     with pytest.raises(ValueError, match="x_goal"):
         push.build(far)
+
+
+@pytest.mark.slow
+def test_native_backend_runs_the_push_loop(tmp_path):
+    """`backend: native` drives the same learners through MuJoCo C; same outputs, finite costs."""
+    cfg = push.PushConfig.from_dict(dict(TINY, backend="native")).validate()
+    push.run(cfg, str(tmp_path), progress=False)
+    rows = _read_rows(tmp_path)
+    assert len(rows) == cfg.n_tells and all(np.isfinite(float(r["cost"])) for r in rows)
+    with pytest.raises(ValueError, match="backend"):
+        push.PushConfig.from_dict({"backend": "native", "robot": "arm"}).validate()
