@@ -108,6 +108,9 @@ class SweepConfig:
         if not isinstance(self.base, dict):
             raise ValueError("sweep config: 'base' must be an object of PushConfig fields")
         push.PushConfig.from_dict(self.base)  # unknown base keys; base may fix a swept key
+        if self.base.get("backend", "mjx") != "mjx":
+            raise ValueError("sweep config: base.backend must be 'mjx'; the sweep shards learners "
+                             "over JAX devices (use `saphari-jax push --backend native` for CPU threads)")
         if not isinstance(self.grid, dict):
             raise ValueError("sweep config: 'grid' must map swept keys to lists of values")
         for k, vals in self.grid.items():

@@ -210,3 +210,10 @@ def test_four_devices_match_one(reference):
                 assert math.isnan(vb), k
             else:
                 assert math.isclose(va, vb, rel_tol=DEVICE_RTOL, abs_tol=1e-12), (k, va, vb)
+
+
+def test_native_backend_refused_before_compile():
+    from experiments import sweep
+
+    with pytest.raises(ValueError, match="backend"):
+        sweep.SweepConfig.from_dict({"base": {"backend": "native"}, "grid": {"xi_x": [0.01]}}).validate()
