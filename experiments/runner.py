@@ -194,26 +194,21 @@ def run_groups(
     steps, states, cparams, bases, labels = [], [], [], [], []
     for g, hs, n_pad in zip(groups, host_states, pads):
         # keys travel as raw key data (uint32), so they shard like any other array
-        if g.batched_update is not None:
-            if mesh is not None and n_dev > 1:
+        if g.batched_update is not None:  # host-side (native backend): no jit, no sharding
+            if n_dev > 1:
                 raise ValueError("the native backend runs on CPU threads; it cannot be sharded "
                                  "over devices (use the MJX backend)")
             steps.append(lambda st, cp, kd, u=g.batched_update:
                          u(st, cp, jax.vmap(jax.random.wrap_key_data)(jnp.asarray(kd))))
-            states.append(put(_pad(hs, n_pad)))
-            cparams.append(put(_pad(jax.device_get(g.cost_params), n_pad)))
-            seeds = list(g.seeds) + [g.seeds[-1]] * n_pad
-            bases.append(np.stack([np.asarray(jax.random.key_data(jax.random.key(s))) for s in seeds]))
-            labels.append(list(g.labels) + [None] * n_pad)
-            continue
-        f = jax.vmap(lambda st, cp, kd, u=g.update: u(st, cp, jax.random.wrap_key_data(kd)))
-        if mesh is not None:
-            from jax.sharding import PartitionSpec as P
+        else:
+            f = jax.vmap(lambda st, cp, kd, u=g.update: u(st, cp, jax.random.wrap_key_data(kd)))
+            if mesh is not None:
+                from jax.sharding import PartitionSpec as P
 
-            # check_vma off: MJX's solver is not written for varying-axis typing, and an update
-            # has no collectives (every learner is independent)
-            f = jax.shard_map(f, mesh=mesh, in_specs=P(AXIS), out_specs=P(AXIS), check_vma=False)
-        steps.append(jax.jit(f, donate_argnums=donate))
+                # check_vma off: MJX's solver is not written for varying-axis typing, and an
+                # update has no collectives (every learner is independent)
+                f = jax.shard_map(f, mesh=mesh, in_specs=P(AXIS), out_specs=P(AXIS), check_vma=False)
+            steps.append(jax.jit(f, donate_argnums=donate))
         states.append(put(_pad(hs, n_pad)))
         cparams.append(put(_pad(jax.device_get(g.cost_params), n_pad)))
         seeds = list(g.seeds) + [g.seeds[-1]] * n_pad

@@ -40,6 +40,34 @@ def total_cost(res) -> jax.Array:
     return res.phi + jnp.sum(res.q, axis=-1) + jnp.sum(res.ctrl[..., 1:], axis=-1)
 
 
+def with_mean_policy(params: CDMPParams, theta: CDMPParams) -> CDMPParams:
+    """Appends the noise-free `theta` (p, ...) as one more rollout to `ask`'s batch (K - sigma, T, ...)."""
+    t_dim = params.theta_x.shape[1]
+    mean = CDMPParams(jnp.broadcast_to(theta.theta_x, (1, t_dim) + theta.theta_x.shape),
+                      jnp.broadcast_to(theta.theta_p, (1, t_dim) + theta.theta_p.shape),
+                      theta.kappa_v[None])
+    return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), params, mean)
+
+
+def tell_batch(learner: CPI2, state: CPI2State, params: CDMPParams, res, evaluate: bool):
+    """Tells the K - sigma new rollouts of `res` (plus the noise-free one last, if `evaluate`).
+
+    Shared by the MJX update and the native backend; returns (state, UpdateInfo).
+    """
+    n_new = learner.n_new
+    new = jax.tree.map(lambda a: a[:n_new], res)
+    state, info = learner.tell(state, params, new.q, new.ctrl, new.phi)
+    metrics = {k: jnp.mean(v, axis=1) for k, v in new.metrics.items()}
+    if evaluate:
+        ev = jax.tree.map(lambda a: a[n_new], res)
+        ev_cost = total_cost(ev)
+        ev_metrics = {k: jnp.mean(v, axis=0) for k, v in ev.metrics.items()}
+    else:
+        ev_cost, ev_metrics = jnp.asarray(jnp.nan, new.phi.dtype), {}
+    return state, UpdateInfo(cpi2=info, diverged=new.diverged, metrics=metrics,
+                             eval_cost=ev_cost, eval_metrics=ev_metrics)
+
+
 def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: bool = True):
     """Returns `update(state, cost_params, key) -> (state, UpdateInfo)` (not jitted: jit or vmap it).
 
@@ -62,25 +90,8 @@ def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: boo
         k_ask, k_roll = jax.random.split(key)
         theta = state.theta
         params, state = learner.ask(k_ask, state)
-        batch = params
-        if evaluate:
-            t_dim = params.theta_x.shape[1]
-            mean = CDMPParams(
-                jnp.broadcast_to(theta.theta_x, (1, t_dim) + theta.theta_x.shape),
-                jnp.broadcast_to(theta.theta_p, (1, t_dim) + theta.theta_p.shape),
-                theta.kappa_v[None])
-            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), params, mean)
+        batch = with_mean_policy(params, theta) if evaluate else params
         res = roll(batch, cost_params, jax.random.split(k_roll, n_new + int(evaluate)))
-        new = jax.tree.map(lambda a: a[:n_new], res)
-        state, info = learner.tell(state, params, new.q, new.ctrl, new.phi)
-        metrics = {k: jnp.mean(v, axis=1) for k, v in new.metrics.items()}
-        if evaluate:
-            ev = jax.tree.map(lambda a: a[n_new], res)
-            ev_cost = total_cost(ev)
-            ev_metrics = {k: jnp.mean(v, axis=0) for k, v in ev.metrics.items()}
-        else:
-            ev_cost, ev_metrics = jnp.asarray(jnp.nan), {}
-        return state, UpdateInfo(cpi2=info, diverged=new.diverged, metrics=metrics,
-                                 eval_cost=ev_cost, eval_metrics=ev_metrics)
+        return tell_batch(learner, state, params, res, evaluate)
 
     return update

@@ -38,10 +38,10 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from saphari_jax.basis import Basis
-from saphari_jax.cdmp import CDMPParams, cdmp_policy
+from saphari_jax.cdmp import cdmp_policy
 from saphari_jax.cpi2 import CPI2, CPI2State
 from saphari_jax.envs import pushing
-from saphari_jax.learn import UpdateInfo, total_cost
+from saphari_jax.learn import tell_batch, with_mean_policy
 from saphari_jax.rollout import Action, Cost, Obs, Policy, RolloutResult, Trace
 
 NU = 12  # actuators of the native model (module docstring)
@@ -301,37 +301,19 @@ def make_native_update(learner: CPI2, config: pushing.PushingConfig, basis: Basi
     sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, jnp.asarray(sim.x0, dtype),
                              jnp.asarray(sim.gcomp, dtype), dtype)
     result_one = _result_fn(cost, config.dt, config.bound, trace=False)
-    n_new = learner.n_new
-    n_roll = n_new + int(evaluate)
+    n_roll = learner.n_new + int(evaluate)
 
     def ask_one(state: CPI2State, key):
         k_ask, k_roll = jax.random.split(key)  # as learn.make_update
         theta = state.theta
         params, state = learner.ask(k_ask, state)
-        batch = params
-        if evaluate:
-            t_dim = params.theta_x.shape[1]
-            mean = CDMPParams(
-                jnp.broadcast_to(theta.theta_x, (1, t_dim) + theta.theta_x.shape),
-                jnp.broadcast_to(theta.theta_p, (1, t_dim) + theta.theta_p.shape),
-                theta.kappa_v[None])
-            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), params, mean)
+        batch = with_mean_policy(params, theta) if evaluate else params
         sched = jax.vmap(sched_one)(batch, jax.random.split(k_roll, n_roll))
         return params, state, sched
 
     def tell_one(state: CPI2State, params, cost_params, x, xd, f_ext, sched):
         res = jax.vmap(result_one, in_axes=(None, 0, 0, 0, 0))(cost_params, x, xd, f_ext, sched)
-        new = jax.tree.map(lambda a: a[:n_new], res)
-        state, info = learner.tell(state, params, new.q, new.ctrl, new.phi)
-        metrics = {k: jnp.mean(v, axis=1) for k, v in new.metrics.items()}
-        if evaluate:
-            ev = jax.tree.map(lambda a: a[n_new], res)
-            ev_cost = total_cost(ev)
-            ev_metrics = {k: jnp.mean(v, axis=0) for k, v in ev.metrics.items()}
-        else:
-            ev_cost, ev_metrics = jnp.asarray(jnp.nan, dtype), {}
-        return state, UpdateInfo(cpi2=info, diverged=new.diverged, metrics=metrics,
-                                 eval_cost=ev_cost, eval_metrics=ev_metrics)
+        return tell_batch(learner, state, params, res, evaluate)
 
     ask = jax.jit(jax.vmap(ask_one) if batched else ask_one)
     tell = jax.jit(jax.vmap(tell_one) if batched else tell_one)
