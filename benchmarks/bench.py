@@ -235,11 +235,10 @@ def _native_nominal(pcfg, basis, theta):
 
     sim = native.NativePushing(pcfg, nthread=1)
     dt = jnp.asarray(0.0).dtype
-    sched = native._schedule_fn(cdmp_policy(basis), pcfg.n_steps, jnp.asarray(sim.x0, dt),
-                                jnp.asarray(sim.gcomp, dt), dt)
+    sched = native._schedule_fn(cdmp_policy(basis), pcfg.n_steps, sim.controls, jnp.asarray(sim.x0, dt), dt)
     p1 = jax.tree.map(lambda a: a[None], theta)
     s = sched(type(theta)(p1.theta_x, p1.theta_p, theta.kappa_v), jax.random.key(0))
-    states = sim.simulate(np.asarray(s.ctrl)[None])[0]
+    states = sim.simulate(np.asarray(s.ctrl)[None])[0][0]
     q = np.concatenate([sim.state0[None, sim.iq], states[:-1, sim.iq]])
     v = np.concatenate([sim.state0[None, sim.iv], states[:-1, sim.iv]])
     x = sim.x0 + q

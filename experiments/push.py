@@ -50,9 +50,14 @@ class PushConfig:
     w_vel: float = 7e5
     w_move: float = 5e4
     w_goal: float = 5e5
+    # per m, final box distance from where a pusher resting at the goal leaves it; not in
+    # the seed's cost (0), which lets some seeds learn to skirt the box (README)
+    w_obj: float = 0.0
     v_target: float = 0.1  # m/s in x2
     robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
-    backend: str = "mjx"  # "mjx" (any device) or "native" (MuJoCo C across CPU threads; pusher only)
+    # "mjx" (any device) or "native" (MuJoCo C across CPU threads; with robot "arm" it runs
+    # the arm's "actuators" controller, which physics_config() then selects by default)
+    backend: str = "mjx"
     physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig / ArmConfig overrides
 
     @classmethod
@@ -91,7 +96,7 @@ class PushConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and lo <= v <= hi):
                 bad(name, f"a number in [{lo}, {hi}]")
-        for name in ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal"):
+        for name in ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 bad(name, "a finite number >= 0")
@@ -101,8 +106,11 @@ class PushConfig:
             bad("n_basis", "an int >= 3")
         if self.robot not in ROBOTS:
             bad("robot", sorted(ROBOTS))
-        if self.backend not in ("mjx", "native") or (self.backend == "native" and self.robot != "pusher"):
-            bad("backend", "'mjx', or 'native' with robot 'pusher'")
+        if self.backend not in ("mjx", "native"):
+            bad("backend", ["mjx", "native"])
+        if self.backend == "native" and self.physics.get("controller", "actuators") != "actuators":
+            raise ValueError(f"push config: physics.controller={self.physics['controller']!r} cannot run on "
+                             "backend 'native'; allowed there: 'actuators' (the impedance inside MuJoCo)")
         self.physics_config()  # validates the physics overrides
         return self
 
@@ -120,7 +128,10 @@ class PushConfig:
         if unknown:
             raise ValueError(f"push config: unknown physics key(s) {unknown} for robot "
                              f"{self.robot!r}; allowed: {sorted(names)}")
-        return cls(**self.physics).validate()
+        physics = dict(self.physics)
+        if self.robot == "arm" and self.backend == "native":
+            physics.setdefault("controller", "actuators")  # the only arm controller native runs
+        return cls(**physics).validate()
 
     @property
     def n_tells(self) -> int:
@@ -136,6 +147,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
     p.add_argument("--backend", choices=["mjx", "native"],
                    help="mjx (default, any device) or native (MuJoCo C on CPU threads, faster on a laptop)")
+    p.add_argument("--w-obj", type=float, help="weight (per m) of the final box distance from its goal; "
+                   "0 = the seed's cost (default), which never mentions the box")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
@@ -156,7 +169,21 @@ def config_from_args(args) -> PushConfig:
         d["robot"] = args.robot
     if getattr(args, "backend", None):
         d["backend"] = args.backend
+    if getattr(args, "w_obj", None) is not None:
+        d["w_obj"] = args.w_obj
     return PushConfig.from_dict(d).validate()
+
+
+def make_weights(cfg: PushConfig, dtype):
+    """The cost weights of `cfg` (`costs.PushingWeights`), box goal from the env's geometry."""
+    from saphari_jax.costs import pushing_weights
+
+    mod, pcfg = cfg.env_module(), cfg.physics_config()
+    xg = np.asarray(getattr(pcfg, "x_goal", mod.X_GOAL), float)
+    x_obj_goal = xg + np.array([0.0, mod.BOX_AHEAD, 0.0])  # the pusher faces +x2
+    x_obj_goal[2] = mod.BOX_Z
+    return pushing_weights(xg, (0.0, cfg.v_target, 0.0), cfg.w_acc, cfg.w_gain, cfg.w_ext, cfg.w_vel,
+                           cfg.w_move, cfg.w_goal, dtype=dtype, w_obj=cfg.w_obj, x_obj_goal=x_obj_goal)
 
 
 def build(cfg: PushConfig):
@@ -165,7 +192,7 @@ def build(cfg: PushConfig):
     import jax.numpy as jnp
 
     from saphari_jax.basis import make_basis
-    from saphari_jax.costs import pushing_cost, pushing_weights
+    from saphari_jax.costs import pushing_cost
     from saphari_jax.cpi2 import cpi2, hyper, validate_hyper
     from saphari_jax.cdmp import validate_params
     from saphari_jax.demos import fit_cdmp, synthetic_demos
@@ -190,8 +217,7 @@ def build(cfg: PushConfig):
     stack = lambda *xs: jnp.stack(xs)  # noqa: E731
     theta_b = jax.tree.map(stack, *thetas)
     states = jax.vmap(learner.init, in_axes=(0, None))(theta_b, h)
-    w = pushing_weights(xg, (0.0, cfg.v_target, 0.0), cfg.w_acc, cfg.w_gain, cfg.w_ext, cfg.w_vel,
-                        cfg.w_move, cfg.w_goal, dtype=basis.h.dtype)
+    w = make_weights(cfg, basis.h.dtype)
     w_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
     # ||T_ext|| of eq. (22): the arm's joint-torque estimate, the pusher's contact force
     cost = pushing_cost(ext_source="torque" if cfg.robot == "arm" else "force")
@@ -221,17 +247,18 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
     env, basis, cost, learner, states, theta0, w = build(cfg)
     update = make_update(learner, env, basis, cost)
     native_update = None
-    if cfg.backend == "native":
-        from saphari_jax.native import make_native_update
+    # rollouts = 0 on the learning curve: the initial policies, noise-free
+    evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
+                                                        trace=True)))
+    if cfg.backend == "native":  # learning and evaluation in MuJoCo C
+        from saphari_jax.native import make_native_eval, make_native_update
 
         native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
+        evalf = make_native_eval(cfg.physics_config(), basis, cost)
     labels = [{"seed": s, "noise_model": cfg.noise_model, "xi_x": cfg.xi_x, "p_factor": cfg.p_factor}
               for s in cfg.seeds]
     t_build = time.perf_counter() - t_start
 
-    # rollouts = 0 on the learning curve: the initial policies, noise-free
-    evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
-                                                        trace=True)))
     t0 = time.perf_counter()
     c_init, res_init = evalf(theta0, w)
     jax.block_until_ready(c_init)
@@ -263,6 +290,10 @@ def _summary(res, c, cfg):
         **({"tau_ext_mean": np.mean(res.metrics["tau_ext"], axis=1).tolist()}
            if "tau_ext" in res.metrics else {}),
         "final_x": np.asarray(res.trace.obs.x[:, -1]).tolist(),
+        # the seed's cost has no term for the box: report where it went (first to last step)
+        "box_travel": np.linalg.norm(np.asarray(res.trace.obs.x_obj[:, -1] - res.trace.obs.x_obj[:, 0]),
+                                     axis=-1).tolist(),
+        "final_box": np.asarray(res.trace.obs.x_obj[:, -1]).tolist(),
     }
 
 
@@ -348,5 +379,7 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
     print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
           f"{s} seeds); velocity error {np.mean(init['vel_err']):.4f} -> {np.mean(final['vel_err']):.4f} m/s; "
           f"mean |f_ext| {np.mean(init['f_ext_mean']):.2f} -> {np.mean(final['f_ext_mean']):.2f} N; "
+          f"box travel {np.mean(init['box_travel']):.3f} -> {np.mean(final['box_travel']):.3f} m "
+          f"(learned, per seed: {', '.join(f'{v:.2f}' for v in final['box_travel'])}); "
           f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). "
           f"Wrote {out}")

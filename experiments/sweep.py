@@ -45,7 +45,7 @@ import numpy as np
 from experiments import push, runner
 
 HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
-WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "v_target")  # PushingWeights
+WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj", "v_target")  # PushingWeights
 SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
 NOISE_MODELS = ("psd", "sym_proj")
 TOP_KEYS = ("base", "grid", "settings", "seeds")
@@ -282,9 +282,7 @@ def build_groups(cfg: SweepConfig):
     import jax
     import jax.numpy as jnp
 
-    from saphari_jax.costs import pushing_weights
     from saphari_jax.cpi2 import CPI2Hyper, validate_hyper
-    from saphari_jax.envs import pushing
     from saphari_jax.learn import make_update
 
     labels = cfg.learners()
@@ -301,9 +299,7 @@ def build_groups(cfg: SweepConfig):
         h = CPI2Hyper(*(jnp.asarray([lab[k] for lab in labs], dt) for k in HYPER))
         validate_hyper(h)
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
-        xg = jnp.asarray(pushing.X_GOAL)
-        ws = [pushing_weights(xg, (0.0, lab["v_target"], 0.0), *(lab[k] for k in WEIGHTS[:-1]), dtype=dt)
-              for lab in labs]
+        ws = [push.make_weights(dataclasses.replace(pc, **{k: lab[k] for k in WEIGHTS}), dt) for lab in labs]
         w = jax.tree.map(lambda *a: jnp.stack(a), *ws)
         groups.append(runner.Group(make_update(learner, env, basis, cost), states, w,
                                    [lab["seed"] for lab in labs], labs))

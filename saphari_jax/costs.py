@@ -5,6 +5,11 @@ to end position" over a 10 s window in which that motion takes about 4.4 s. Hold
 0.1 m/s for all 10 s would carry the box a metre past the goal, so the target velocity
 here is (0, 0.1, 0) m/s while the end-effector is short of the goal in x2, and zero once
 it has reached it; the terminal cost (eq. 23) then asks it to rest at the goal.
+
+Eqs. (21)-(24) never mention the box: a policy that lifts the pusher over it or slips past
+it reaches the goal at lower cost than one that pushes (measured: 2 of 5 default seeds
+learn that). `w_obj` (0 by default, i.e. the seed's cost) adds w_obj ||x_obj_goal - x_obj||
+at t_N, the box's distance from where a pusher resting at the goal leaves it.
 """
 
 from __future__ import annotations
@@ -52,15 +57,22 @@ class PushingWeights(NamedTuple):
     v_target: jax.Array  # (m,) m/s, (0, 0.1, 0), eq. (24)
     x_goal: jax.Array  # (m,) m, x_tN
     r: jax.Array  # (m, m) control weight R of eq. (14); zero: eq. (22) has no such term
+    w_obj: jax.Array  # () per m, on the final box distance from x_obj_goal (not in the seed: 0)
+    x_obj_goal: jax.Array  # (3,) m, box centre with the pusher resting at x_goal
 
 
 def pushing_weights(x_goal, v_target=(0.0, 0.1, 0.0), w_acc=1e3, w_gain=5.0, w_ext=8e3,
-                    w_vel=7e5, w_move=5e4, w_goal=5e5, dtype=None) -> PushingWeights:
-    """The seed's weights (Sec. 2.4) as arrays."""
+                    w_vel=7e5, w_move=5e4, w_goal=5e5, dtype=None, w_obj=0.0,
+                    x_obj_goal=None) -> PushingWeights:
+    """The seed's weights (Sec. 2.4) as arrays, plus the optional box term (module docstring).
+
+    x_obj_goal defaults to x_goal (only used when w_obj > 0).
+    """
     a = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
     m = len(x_goal)
+    x_obj_goal = x_goal if x_obj_goal is None else x_obj_goal
     return PushingWeights(a(w_acc), a(w_gain), a(w_ext), a(w_vel), a(w_move), a(w_goal),
-                          a(v_target), a(x_goal), jnp.zeros((m, m), dtype=dtype))
+                          a(v_target), a(x_goal), jnp.zeros((m, m), dtype=dtype), a(w_obj), a(x_obj_goal))
 
 
 def target_velocity(w: PushingWeights, x: jax.Array) -> jax.Array:
@@ -97,8 +109,11 @@ def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action, ext_source: s
 
 
 def pushing_terminal_cost(w: PushingWeights, obs: Obs) -> jax.Array:
-    """phi_tN = w_move ||xd|| + w_goal ||x_tN - x||, eq. (23)."""
-    return w.w_move * safe_norm(obs.xd) + w.w_goal * safe_norm(w.x_goal - obs.x)  # Eq. (23)
+    """phi_tN = w_move ||xd|| + w_goal ||x_tN - x||, eq. (23) (+ w_obj ||x_obj_goal - x_obj||)."""
+    phi = w.w_move * safe_norm(obs.xd) + w.w_goal * safe_norm(w.x_goal - obs.x)  # Eq. (23)
+    if getattr(obs, "x_obj", None) is not None:  # the optional box term (module docstring)
+        phi = phi + w.w_obj * safe_norm(w.x_obj_goal - obs.x_obj)
+    return phi
 
 
 def pushing_cost(ext_source: str = "auto") -> Cost:

@@ -22,6 +22,10 @@ qfrc_constraint_k = m (v_{k+1} - v_k) / h - [K (x_d - x_k) - kappa_v v_k] (Euler
 Physics is float64 (MuJoCo C); costs follow JAX's default dtype. Policies whose x_d or K
 depend on the state (a DS modulation policy) cannot run here and are refused with
 `NativeBackendError`: they need the MJX backend (`saphari_jax.rollout.batched_rollout`).
+
+The 7-DoF arm (`envs.arm.ArmConfig` in place of `PushingConfig`) runs on the same entry
+points through `saphari_jax.native_arm.NativeArm`; it needs the arm's "actuators"
+controller (the impedance run by MuJoCo's actuators) and refuses "projected".
 """
 
 from __future__ import annotations
@@ -38,14 +42,14 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from saphari_jax.basis import Basis
-from saphari_jax.cdmp import cdmp_policy
+from saphari_jax.cdmp import CDMPParams, cdmp_policy
 from saphari_jax.cpi2 import CPI2, CPI2State
 from saphari_jax.envs import pushing
-from saphari_jax.learn import tell_batch, with_mean_policy
+from saphari_jax.envs._stiffness import DIRS, stiffness_controls
+from saphari_jax.learn import tell_batch, total_cost, with_mean_policy
 from saphari_jax.rollout import Action, Cost, Obs, Policy, RolloutResult, Trace
 
 NU = 12  # actuators of the native model (module docstring)
-_DIRS = ((0,), (1,), (2,), (0, 1), (0, 2), (1, 2))  # tendon directions u_a, as sums of e_i
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
 ASYM_TOL = 1e-9  # relative |K - K^T| above which K is refused: the actuators realise symmetric K
 
@@ -67,7 +71,7 @@ def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> muj
         a = spec.add_actuator(name=f"damp_{i}", trntype=mujoco.mjtTrn.mjTRN_JOINT, target=j)
         a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_AFFINE, mujoco.mjtBias.mjBIAS_NONE
         a.gainprm[:3] = [0.0, 0.0, 1.0]  # force = ctrl * qdot_i
-    for n, d in enumerate(_DIRS):
+    for n, d in enumerate(DIRS):
         t = spec.add_tendon(name=f"u_{n}")
         for i in d:
             t.wrap_joint(joints[i], 1.0)
@@ -83,13 +87,6 @@ def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> muj
     return m
 
 
-def stiffness_controls(k: jax.Array) -> jax.Array:
-    """c (6,) of K = sum_a c_a u_a u_a^T for symmetric k (3, 3) (module docstring)."""
-    off = jnp.stack([k[0, 1], k[0, 2], k[1, 2]])
-    diag = jnp.diagonal(k) - jnp.stack([k[0, 1] + k[0, 2], k[0, 1] + k[1, 2], k[0, 2] + k[1, 2]])
-    return jnp.concatenate([diag, off])
-
-
 def impedance_controls(x_d, k, kappa_v, x0, gcomp) -> jax.Array:
     """ctrl (12,) of the native model for one control step: x_d (3,), k (3, 3), kappa_v ()."""
     ff = k @ (x_d - x0) + gcomp
@@ -102,13 +99,16 @@ class Schedule(NamedTuple):
     x_d: jax.Array  # (N, 3) m
     k: jax.Array  # (N, 3, 3) N/m
     kappa_v: jax.Array  # (N,) N s/m
-    ctrl: jax.Array  # (N, 12) native controls per control step (held over the substeps)
+    ctrl: jax.Array  # (N, nu) native controls per control step (held over the substeps)
     feedback: jax.Array  # () bool: x_d, K or kappa_v changed with the observation
     asym: jax.Array  # () max |K - K^T| / max(1, |K|)
 
 
-def _schedule_fn(policy: Policy, n_steps: int, x0, gcomp, dtype) -> Callable:
-    """(params, key) -> Schedule, evaluating `policy` on two different fake observations."""
+def _schedule_fn(policy: Policy, n_steps: int, controls: Callable, x0, dtype) -> Callable:
+    """(params, key) -> Schedule, evaluating `policy` on two different fake observations.
+
+    controls: (x_d (3,), k (3, 3), kappa_v ()) -> the simulator's ctrl of one control step.
+    """
 
     def fake(scale):
         v = jnp.full((3,), scale, dtype)
@@ -127,7 +127,7 @@ def _schedule_fn(policy: Policy, n_steps: int, x0, gcomp, dtype) -> Callable:
             return (pa, pb), (a.x_d, a.k, jnp.asarray(a.kappa_v, dtype), diff)
 
         _, (x_d, k, kv, diff) = jax.lax.scan(body, (pstate, pstate), jnp.arange(n_steps))
-        ctrl = jax.vmap(impedance_controls, in_axes=(0, 0, 0, None, None))(x_d, k, kv, x0, gcomp)
+        ctrl = jax.vmap(controls)(x_d, k, kv)
         scale = jnp.maximum(1.0, jnp.max(jnp.abs(k)))
         asym = jnp.max(jnp.abs(k - jnp.swapaxes(k, -1, -2))) / scale
         return Schedule(x_d, k, kv, ctrl, jnp.any(diff), asym)
@@ -148,7 +148,13 @@ def _check(feedback, asym) -> None:
 
 
 class NativePushing:
-    """The native pushing simulator: model, one MjData per thread, `mujoco.rollout` stepping."""
+    """The native pushing simulator: model, one MjData per thread, `mujoco.rollout` stepping.
+
+    Interface shared with `native_arm.NativeArm`: `controls`, `simulate`, `observations`,
+    `obs_type`, `x0`, `nthread`, `n_steps`.
+    """
+
+    obs_type = Obs
 
     def __init__(self, config: pushing.PushingConfig = pushing.PushingConfig(),
                  nthread: Optional[int] = None):
@@ -171,10 +177,15 @@ class NativePushing:
         self.iv = 1 + m.nq + dadr  # ... and qvel
         self._buf: dict = {}
 
-    def simulate(self, ctrl: np.ndarray) -> np.ndarray:
-        """Steps B rollouts: ctrl (B, N, 12) per control step -> states (B, N * n_sub, nstate).
+    def controls(self, x_d: jax.Array, k: jax.Array, kappa_v: jax.Array) -> jax.Array:
+        """ctrl (12,) of one control step (traceable)."""
+        dtype = jnp.result_type(x_d)
+        return impedance_controls(x_d, k, kappa_v, jnp.asarray(self.x0, dtype), jnp.asarray(self.gcomp, dtype))
 
-        Row j of the states is the full physics state after physics step j + 1.
+    def simulate(self, ctrl: np.ndarray) -> tuple[np.ndarray, None]:
+        """Steps B rollouts: ctrl (B, N, 12) per control step -> (states (B, N * n_sub, nstate), None).
+
+        Row j of the states is the full physics state after physics step j + 1 (no sensors).
         """
         ctrl = np.asarray(ctrl, np.float64)
         b, n = ctrl.shape[:2]
@@ -188,7 +199,13 @@ class NativePushing:
             out = np.empty((b, n * self.n_sub, self.state0.size))
         mj_rollout.rollout(self.model, self.datas[: max(1, min(self.nthread, b))], init, per_step,
                            initial_warmstart=warm, state=out, persistent_pool=True)
-        return out
+        return out, None
+
+    def observations(self, states: np.ndarray, sens, sched: "Schedule") -> dict:
+        """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
+        x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
+        obj = 1 + int(self.model.jnt_qposadr[self.model.joint("box").id])
+        return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": states[:, self.n_sub - 1::self.n_sub, obj:obj + 3].copy()}
 
     def trajectories(self, states: np.ndarray, sched_x_d, sched_k, sched_kv):
         """Per control step x (B, N+1, 3), xd (B, N+1, 3) and f_ext (B, N, 3) (float64 NumPy)."""
@@ -209,14 +226,19 @@ class NativePushing:
         return x[:, :: self.n_sub], v[:, :: self.n_sub], f_ext
 
 
-def _result_fn(cost: Cost, dt: float, bound: float, trace: bool) -> Callable:
-    """One rollout's `RolloutResult` from its trajectory, with `rollout.rollout`'s semantics."""
+def _result_fn(cost: Cost, dt: float, bound: float, trace: bool, obs_type=Obs) -> Callable:
+    """One rollout's `RolloutResult` from its trajectory, with `rollout.rollout`'s semantics.
 
-    def one(cost_params, x, xd, f_ext, sched: Schedule) -> RolloutResult:
+    `obs` holds x, xd (N+1, 3), f_ext (N, 3) and any extra per-step field of `obs_type`.
+    """
+
+    def one(cost_params, obs: dict, sched: Schedule) -> RolloutResult:
+        x, xd, f_ext = obs["x"], obs["xd"], obs["f_ext"]
+        extra = {k: v for k, v in obs.items() if k not in ("x", "xd", "f_ext")}
         n = f_ext.shape[0]
         dtype = x.dtype
         t = (jnp.arange(1, n + 1)).astype(dtype) * dt
-        obs = Obs(x=x[1:], xd=xd[1:], xdd=(xd[1:] - xd[:-1]) / dt, f_ext=f_ext, t=t)
+        obs = obs_type(x=x[1:], xd=xd[1:], xdd=(xd[1:] - xd[:-1]) / dt, f_ext=f_ext, t=t, **extra)
         command = (jnp.einsum("nij,nj->ni", sched.k, sched.x_d - x[:-1])
                    - sched.kappa_v[:, None] * xd[:-1])  # Eq. (11), as the policy saw obs_i
         action = Action(x_d=sched.x_d, k=sched.k, command=command, kappa_v=sched.kappa_v)
@@ -239,13 +261,49 @@ def _dtype():
     return jax.dtypes.canonicalize_dtype(jnp.float64)
 
 
-def native_batched_rollout(config: pushing.PushingConfig, basis: Basis, cost: Cost,
-                           policy: Optional[Policy] = None, trace: bool = False,
-                           nthread: Optional[int] = None) -> Callable[[Any, Any, jax.Array], RolloutResult]:
+def make_simulator(config, nthread: Optional[int] = None):
+    """`NativePushing` for a `PushingConfig`, `native_arm.NativeArm` for an `ArmConfig`.
+
+    Raises:
+      NativeBackendError: an arm config whose controller is not "actuators".
+    """
+    if isinstance(config, pushing.PushingConfig):
+        return NativePushing(config, nthread)
+    from saphari_jax.envs import arm
+
+    if isinstance(config, arm.ArmConfig):
+        if config.controller != "actuators":
+            raise NativeBackendError(
+                f"ArmConfig.controller = {config.controller!r}: the native backend runs the arm's "
+                "'actuators' controller only (the impedance law inside MuJoCo); pass "
+                "ArmConfig(controller='actuators') or use the MJX backend")
+        from saphari_jax.native_arm import NativeArm
+
+        return NativeArm(config, nthread)
+    raise TypeError(f"native backend: config must be a PushingConfig or an ArmConfig, got {type(config).__name__}")
+
+
+def _n_steps_check(name: str, config, basis: Basis) -> None:
+    if config.n_steps != basis.h.shape[0]:
+        raise ValueError(f"{name}: config.n_steps={config.n_steps} != basis N={basis.h.shape[0]}")
+
+
+def _observe(sim, sched: Schedule, lead: tuple, dtype) -> dict:
+    """Simulates the schedules (leading axes `lead`) and returns the observations, reshaped back."""
+    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
+    states, sens = sim.simulate(flat(sched.ctrl))
+    obs = sim.observations(states, sens, jax.tree.map(flat, sched))
+    return {k: jnp.asarray(v.reshape(lead + v.shape[1:]), dtype) for k, v in obs.items()}
+
+
+def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Policy] = None,
+                           trace: bool = False, nthread: Optional[int] = None
+                           ) -> Callable[[Any, Any, jax.Array], RolloutResult]:
     """Native counterpart of `batched_rollout(make_env(config), cdmp_policy(basis), cost)`.
 
     Args:
-      config: the pushing task (its n_steps must equal the basis' N).
+      config: the task, a `PushingConfig` or an `ArmConfig` with controller "actuators"
+        (its n_steps must equal the basis' N).
       basis: the CDMP basis.
       cost: the task cost.
       policy: defaults to `cdmp_policy(basis)`; any other policy must be open-loop in
@@ -258,15 +316,15 @@ def native_batched_rollout(config: pushing.PushingConfig, basis: Basis, cost: Co
       with the same leaves and shapes as the MJX engine's; `policy_params`, `keys` carry a
       leading K axis, `cost_params` is shared.
     """
-    if config.n_steps != basis.h.shape[0]:
-        raise ValueError(f"native_batched_rollout: config.n_steps={config.n_steps} != basis N={basis.h.shape[0]}")
-    sim = NativePushing(config, nthread)
+    _n_steps_check("native_batched_rollout", config, basis)
+    sim = make_simulator(config, nthread)
     check = policy is not None
     policy = policy if policy is not None else cdmp_policy(basis)
     dtype = _dtype()
-    sched_one = _schedule_fn(policy, config.n_steps, jnp.asarray(sim.x0, dtype), jnp.asarray(sim.gcomp, dtype), dtype)
+    sched_one = _schedule_fn(policy, config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
     sched_b = jax.jit(jax.vmap(sched_one))
-    res_b = jax.jit(jax.vmap(_result_fn(cost, config.dt, config.bound, trace), in_axes=(None, 0, 0, 0, 0)))
+    res_b = jax.jit(jax.vmap(_result_fn(cost, config.dt, config.bound, trace, sim.obs_type),
+                             in_axes=(None, 0, 0)))
 
     def f(policy_params, cost_params, keys) -> RolloutResult:
         s = sched_b(policy_params, keys)
@@ -274,33 +332,61 @@ def native_batched_rollout(config: pushing.PushingConfig, basis: Basis, cost: Co
             _check(s.feedback, s.asym)
         elif np.any(np.asarray(s.asym) > ASYM_TOL):
             _check(False, s.asym)
-        states = sim.simulate(np.asarray(s.ctrl))
-        x, xd, f_ext = sim.trajectories(states, s.x_d, s.k, s.kappa_v)
-        cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-        return res_b(cost_params, cast(x), cast(xd), cast(f_ext), s)
+        return res_b(cost_params, _observe(sim, s, s.kappa_v.shape[:-1], dtype), s)
 
     f.sim = sim
     return f
 
 
-def make_native_update(learner: CPI2, config: pushing.PushingConfig, basis: Basis, cost: Cost,
-                       evaluate: bool = True, batched: bool = False,
-                       nthread: Optional[int] = None) -> Callable:
+def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None) -> Callable:
+    """Native counterpart of `jit(vmap(lambda th, cp: learn.policy_cost(env, basis, cost, th, cp, key0, trace=True)))`.
+
+    Returns a host-side `evaluate(theta, cost_params) -> (total cost (S,), RolloutResult)`
+    for S noise-free CDMPs `theta` and S cost parameter sets, with traces.
+    """
+    _n_steps_check("make_native_eval", config, basis)
+    sim = make_simulator(config, nthread)
+    dtype = _dtype()
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    result_one = _result_fn(cost, config.dt, config.bound, True, sim.obs_type)
+
+    @jax.jit
+    def schedules(theta):
+        params = CDMPParams(theta.theta_x[:, None], theta.theta_p[:, None], theta.kappa_v)
+        keys = jax.random.split(jax.random.key(0), theta.kappa_v.shape[0])  # unused by CDMPs
+        return jax.vmap(sched_one)(params, keys)
+
+    @jax.jit
+    def results(cost_params, obs, sched):
+        res = jax.vmap(result_one)(cost_params, obs, sched)
+        return total_cost(res), res
+
+    def evaluate(theta: CDMPParams, cost_params):
+        sched = schedules(theta)
+        if np.any(np.asarray(sched.asym) > ASYM_TOL):
+            _check(False, sched.asym)
+        return results(cost_params, _observe(sim, sched, sched.kappa_v.shape[:-1], dtype), sched)
+
+    evaluate.sim = sim
+    return evaluate
+
+
+def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate: bool = True,
+                       batched: bool = False, nthread: Optional[int] = None) -> Callable:
     """Native counterpart of `learn.make_update(learner, make_env(config), basis, cost, evaluate)`.
 
-    Returns a host-side `update(state, cost_params, key) -> (state, UpdateInfo)` with the same
-    key use, shapes and results as the MJX update (up to physics rounding). With
-    `batched=True`, `state`, `cost_params` and `key` carry a leading S axis (S learners, as
+    `config`: a `PushingConfig` or an `ArmConfig` with controller "actuators". Returns a
+    host-side `update(state, cost_params, key) -> (state, UpdateInfo)` with the same key use,
+    shapes and results as the MJX update (up to physics rounding). With `batched=True`,
+    `state`, `cost_params` and `key` carry a leading S axis (S learners, as
     `jax.vmap(make_update(...))` takes them) and all S (K - sigma + evaluate) rollouts run in
     one `mujoco.rollout` call across the threads.
     """
-    if config.n_steps != basis.h.shape[0]:
-        raise ValueError(f"make_native_update: config.n_steps={config.n_steps} != basis N={basis.h.shape[0]}")
-    sim = NativePushing(config, nthread)
+    _n_steps_check("make_native_update", config, basis)
+    sim = make_simulator(config, nthread)
     dtype = _dtype()
-    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, jnp.asarray(sim.x0, dtype),
-                             jnp.asarray(sim.gcomp, dtype), dtype)
-    result_one = _result_fn(cost, config.dt, config.bound, trace=False)
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    result_one = _result_fn(cost, config.dt, config.bound, False, sim.obs_type)
     n_roll = learner.n_new + int(evaluate)
 
     def ask_one(state: CPI2State, key):
@@ -311,8 +397,8 @@ def make_native_update(learner: CPI2, config: pushing.PushingConfig, basis: Basi
         sched = jax.vmap(sched_one)(batch, jax.random.split(k_roll, n_roll))
         return params, state, sched
 
-    def tell_one(state: CPI2State, params, cost_params, x, xd, f_ext, sched):
-        res = jax.vmap(result_one, in_axes=(None, 0, 0, 0, 0))(cost_params, x, xd, f_ext, sched)
+    def tell_one(state: CPI2State, params, cost_params, obs, sched):
+        res = jax.vmap(result_one, in_axes=(None, 0, 0))(cost_params, obs, sched)
         return tell_batch(learner, state, params, res, evaluate)
 
     ask = jax.jit(jax.vmap(ask_one) if batched else ask_one)
@@ -320,14 +406,10 @@ def make_native_update(learner: CPI2, config: pushing.PushingConfig, basis: Basi
 
     def update(state: CPI2State, cost_params, key):
         params, state1, sched = ask(state, key)
-        lead = sched.ctrl.shape[:-2]  # (S, n_roll) or (n_roll,)
         if np.any(np.asarray(sched.asym) > ASYM_TOL):
             _check(False, sched.asym)
-        flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
-        states = sim.simulate(flat(sched.ctrl))
-        x, xd, f_ext = sim.trajectories(states, flat(sched.x_d), flat(sched.k), flat(sched.kappa_v))
-        back = lambda a: jnp.asarray(a.reshape(lead + a.shape[1:]), dtype)  # noqa: E731
-        return tell(state1, params, cost_params, back(x), back(xd), back(f_ext), sched)
+        obs = _observe(sim, sched, sched.kappa_v.shape[:-1], dtype)  # lead (S, n_roll) or (n_roll,)
+        return tell(state1, params, cost_params, obs, sched)
 
     update.sim = sim
     return update

@@ -32,6 +32,7 @@ class Obs(NamedTuple):
     # zeros and the engine fills it in as (xd_{i+1} - xd_i) / dt, the same for every env
     f_ext: jax.Array  # (m,) N, external (contact) force acting on the end-effector
     t: Any = None  # () s, time at this observation; filled in by the engine
+    x_obj: Any = None  # (3,) m, centre of the pushed object where the task has one (else None)
 
 
 class Action(NamedTuple):

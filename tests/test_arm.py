@@ -149,20 +149,29 @@ def test_ik_start_pose(model):
     assert box_y - 0.05 - (arm.X_START[1] + 0.02) == pytest.approx(0.05, abs=1e-9)
 
 
-def test_tracks_min_jerk_without_box():
-    config = arm.ArmConfig(with_box=False)
+# The "actuators" controller (joint damping in place of null-space damping, no Coriolis
+# compensation) lags a little more, strays a little more from the straight path (its joint
+# damping is not isotropic in Cartesian space) and holds the tool a little less tightly:
+# measured 2.08 cm max lag, 2.9 mm across the path and 0.025 rad orientation error.
+TRACK_TOL = {"projected": (TOL_TRACK, TOL_TRACK_CROSS, TOL_ORIENT), "actuators": (0.025, 4e-3, 0.03)}
+
+
+@pytest.mark.parametrize("controller", arm.CONTROLLERS)
+def test_tracks_min_jerk_without_box(controller):
+    config = arm.ArmConfig(with_box=False, controller=controller)
+    tol_track, tol_cross, tol_orient = TRACK_TOL[controller]
     t = np.arange(1, 601) * config.dt  # 6 s: 0.5 s rest, 4.5 s reach, 1 s hold
     x_d = min_jerk(t)
     r = native_run(config, x_d)
     err = r["x"] - x_d
     assert np.abs(r["f"]).max() == 0.0  # no contact at all
-    assert np.linalg.norm(err, axis=1).max() < TOL_TRACK
+    assert np.linalg.norm(err, axis=1).max() < tol_track
     u = (arm.X_GOAL - arm.X_START) / np.linalg.norm(arm.X_GOAL - arm.X_START)
     rel = r["x"] - arm.X_START
     cross = rel - (rel @ u)[:, None] * u
-    assert np.linalg.norm(cross, axis=1).max() < TOL_TRACK_CROSS
+    assert np.linalg.norm(cross, axis=1).max() < tol_cross
     assert np.linalg.norm(r["x"][-1] - arm.X_GOAL) < TOL_TRACK_FINAL
-    assert r["rot_err"].max() < TOL_ORIENT
+    assert r["rot_err"].max() < tol_orient
     assert np.abs(r["tau_est"]).max() < 0.01  # free motion: the estimate sees no external torque
 
 

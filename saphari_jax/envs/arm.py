@@ -19,6 +19,24 @@ Each substep runs MuJoCo's step1/step2 split (position and velocity stages, then
 controller, then actuation, acceleration, constraint solve and Euler), so the control
 law sees the kinematics of the state it acts on, exactly as `mj_step1`/`mj_step2` do.
 
+`ArmConfig.controller = "actuators"` runs the same Cartesian impedance inside MuJoCo
+instead, so that MJX and native MuJoCo (`saphari_jax.native`, which needs it) step the
+very same model with open-loop controls held over the control period:
+
+    F   = K (x_d - x) - kappa_v xdot        15 site-transmission actuators on "pusher":
+                                             3 feed-forward along e_i (ctrl [K x_d]_i),
+                                             3 velocity-gain (ctrl -kappa_v) and 6
+                                             length-gain along u_a (ctrl c_a of K, see
+                                             envs/_stiffness.py), refsite at the origin
+    M   = -k_rot theta_vec - d_rot omega    3 rotational actuators, refsite oriented as
+                                             R_DES (theta_vec: MuJoCo's axis-angle of the
+                                             tool relative to R_DES; = -e_R to 2nd order)
+    tau = J^T [F; M] + g(q) - d_null qdot   gravity by body gravcomp, joint damping d_null
+
+i.e. the damping in the redundant directions is plain joint damping (it also adds about
+d_null / 0.5^2 ~ 4 N s/m of Cartesian damping next to kappa_v = 40) and Coriolis and
+centrifugal torques are not compensated (under 0.1 N m at pushing speeds).
+
 External torques, per control step (dt = n_substeps physics steps):
 
 * ground truth `tau_ext_true`: mean over the substeps of the constraint torques on the arm
@@ -28,7 +46,10 @@ External torques, per control step (dt = n_substeps physics steps):
   minus the measured ones (= the commanded torques tau, averaged over the period), with
   qdd the finite difference (qdot_{i+1} - qdot_i) / dt over the control period. Sign: the
   torque the environment applies to the joints, as the ground truth (the cost uses
-  its norm);
+  its norm). With the "actuators" controller, tau = qfrc_actuator (mean over the period)
+  + qfrc_passive (gravcomp and damping, the robot's own control torques) and M, c + g and
+  qfrc_passive are those of the state the last substep started from, so that the native
+  backend can compute the same estimate from the recorded states;
 * `f_ext` (Obs.f_ext, for plots and the default cost): the Cartesian contact force on the
   pusher, from the ground-truth torques as the least-squares wrench w with J^T w = tau_c
   (exact, since every contact acts on the last link).
@@ -55,6 +76,7 @@ from mujoco import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
+from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env
 
@@ -72,11 +94,14 @@ Q_REST = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0])  # rad
 BOX_GAP = 0.05  # m, box near face ahead of the pusher's front (as pushing.xml)
 BOX_Z = 0.049793  # m, box centre at its resting depth for 2 kg (as pushing.xml)
 PUSHER_RADIUS = 0.02  # m
+BOX_AHEAD = PUSHER_RADIUS + 0.05  # m, box centre ahead of the pusher point when touching
 BOX_ASIDE = np.array([0.35, -0.6, BOX_Z])  # m, where the box waits when with_box=False
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _PRECISIONS = ("float32", "float64")
+CONTROLLERS = ("projected", "actuators")
+NU_ACTUATORS = 15  # actuators of the "actuators" controller (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +128,10 @@ class ArmConfig:
     cone: str = "elliptic"  # "elliptic" or "pyramidal" friction cone
     precision: str = "float64"  # "float32" or "float64" (the caller must enable x64)
     bound: float = 5.0  # m, |x| beyond this counts as diverged, (0, 100]
+    # "projected": tau computed in JAX at every substep (null-space damping, full bias
+    # compensation; MJX only); "actuators": the same impedance run by MuJoCo actuators
+    # (module docstring), identical in MJX and native MuJoCo, required by the native backend
+    controller: str = "projected"
     # XLA on CPU runs this scene's substep scan nested in the rollout scan ~10x slower than
     # the same substeps unrolled without vmap (measured 192 vs 1916 substeps/s), at ~3-5x
     # the compile time (20-35 s vs ~100 s). Under vmap both are slow (97 vs 186 at batch 1,
@@ -148,6 +177,7 @@ class ArmConfig:
         check("cone", self.cone in _CONES, sorted(_CONES))
         check("precision", self.precision in _PRECISIONS, list(_PRECISIONS))
         num("bound", 0, 100)
+        check("controller", self.controller in CONTROLLERS, list(CONTROLLERS))
         check("unroll_substeps", isinstance(self.unroll_substeps, bool), "True or False")
         num("ik_tol", 0, 0.01)
         num("limit_margin", 0, 0.5, lo_open=False)
@@ -155,13 +185,14 @@ class ArmConfig:
 
 
 class ArmObs(NamedTuple):
-    """`rollout.Obs` plus the arm's estimated external joint torques (same first five fields)."""
+    """`rollout.Obs` plus the arm's estimated external joint torques (same first six fields)."""
 
     x: jax.Array  # (3,) m, pusher point
     xd: jax.Array  # (3,) m/s, pusher point velocity
     xdd: jax.Array  # (3,) m/s^2, filled in by the engine
     f_ext: jax.Array  # (3,) N, Cartesian contact force on the pusher (mean over the last step)
     t: Any = None  # () s, filled in by the engine
+    x_obj: Any = None  # (3,) m, box centre
     tau_ext: Any = None  # (7,) N m, estimated external joint torques T_ext (eq. 22)
     tau_ext_true: Any = None  # (7,) N m, contact joint torques (simulation ground truth)
 
@@ -289,8 +320,59 @@ def _reach_check(m, config: ArmConfig, n_path: int = 8) -> np.ndarray:
     return q_start
 
 
-def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None) -> mujoco.MjModel:
+def _add_impedance_actuators(spec: mujoco.MjSpec, config: ArmConfig, sensors: bool) -> None:
+    """The "actuators" controller (module docstring): 15 site actuators, gravcomp, joint damping."""
+    world = spec.worldbody
+    world.add_site(name="ref_world", pos=[0.0, 0.0, 0.0])
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, R_DES.flatten())
+    world.add_site(name="ref_tool", pos=[0.0, 0.0, 0.0], quat=quat)
+
+    def site_actuator(name, gear, refsite, gain, bias=None):
+        a = spec.add_actuator(name=name, trntype=mujoco.mjtTrn.mjTRN_SITE, target="pusher",
+                              refsite=refsite)
+        a.gear = gear
+        a.gaintype = mujoco.mjtGain.mjGAIN_AFFINE if gain[1:] != [0.0, 0.0] else mujoco.mjtGain.mjGAIN_FIXED
+        a.gainprm[:3] = gain
+        a.biastype = mujoco.mjtBias.mjBIAS_AFFINE if bias else mujoco.mjtBias.mjBIAS_NONE
+        if bias:
+            a.biasprm[:3] = bias
+
+    e = np.eye(3)
+    for i in range(3):  # force = ctrl, along e_i: ctrl = [K x_d]_i
+        site_actuator(f"ff_{i}", list(e[i]) + [0, 0, 0], "ref_world", [1.0, 0.0, 0.0])
+    for i in range(3):  # force = ctrl * xdot_i: ctrl = -kappa_v
+        site_actuator(f"damp_{i}", list(e[i]) + [0, 0, 0], "ref_world", [0.0, 0.0, 1.0])
+    for n, dirs in enumerate(DIRS):  # force = -ctrl * u_a^T x: ctrl = c_a
+        site_actuator(f"stiff_{n}", list(e[list(dirs)].sum(0)) + [0, 0, 0], "ref_world", [0.0, -1.0, 0.0])
+    for i in range(3):  # torque = -k_rot theta_i - d_rot omega_i (tool axes relative to R_DES)
+        site_actuator(f"rot_{i}", [0, 0, 0] + list(e[i]), "ref_tool", [0.0, 0.0, 0.0],
+                      bias=[0.0, -config.k_rot, -config.d_rot])
+    for i in range(1, N_ARM + 1):
+        spec.body(f"link{i}").gravcomp = 1.0
+        spec.joint(f"j{i}").damping = [config.d_null, 0.0, 0.0]  # linear term only
+    if sensors:  # qfrc_actuator per joint, recorded by mujoco.rollout (native backend)
+        for j in ARM_JOINTS:
+            spec.add_sensor(name=f"act_{j}", type=mujoco.mjtSensor.mjSENS_JOINTACTFRC,
+                            objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=j)
+
+
+def impedance_controls(x_d: jax.Array, k: jax.Array, kappa_v: jax.Array, xp=jnp) -> jax.Array:
+    """ctrl (15,) of the "actuators" controller: x_d (3,) m, k (3, 3) N/m, kappa_v () N s/m.
+
+    xp: jnp (traced) or np (native float64).
+    """
+    dtype = xp.result_type(x_d, k)
+    return xp.concatenate([k @ x_d, xp.broadcast_to(-kappa_v, (3,)).astype(dtype),  # Eq. (11)
+                           stiffness_controls(k, xp), xp.zeros(3, dtype)])
+
+
+def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None,
+             sensors: bool = False) -> mujoco.MjModel:
     """Loads the scene, applies `config` and stores the IK start configuration as keyframe "start".
+
+    With `config.controller == "actuators"` the model carries the impedance actuators (and,
+    with `sensors`, one joint-actuator-force sensor per arm joint for the native backend).
 
     Raises:
       FileNotFoundError: the MJCF file is missing.
@@ -308,6 +390,8 @@ def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None) ->
     else:
         box_pos = BOX_ASIDE
     spec.body("box").pos = box_pos
+    if config.controller == "actuators":
+        _add_impedance_actuators(spec, config, sensors)
     m = spec.compile()
     box = m.body("box").id
     side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m
@@ -382,26 +466,37 @@ def native_step(m: mujoco.MjModel, d: mujoco.MjData, x_d, k, kappa_v, config: Ar
     """
     ix = ix or arm_indices(m)
     n = config.n_substeps
+    actuators = config.controller == "actuators"
+    if actuators:
+        d.ctrl[:] = impedance_controls(np.asarray(x_d, float), np.asarray(k, float),
+                                       np.asarray(kappa_v, float), xp=np)
     qd0 = d.qvel.copy()
     f_sum, task_sum, true_sum = np.zeros(3), np.zeros(N_ARM), np.zeros(N_ARM)
     jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     for _ in range(n):
-        mujoco.mj_step1(m, d)
-        tau = native_control(m, d, x_d, k, kappa_v, config, ix)
-        d.qfrc_applied[ix.dadr] = tau
-        mujoco.mj_step2(m, d)
+        if actuators:
+            mujoco.mj_step(m, d)
+            task_sum += d.qfrc_actuator[ix.dadr]
+        else:
+            mujoco.mj_step1(m, d)
+            tau = native_control(m, d, x_d, k, kappa_v, config, ix)
+            d.qfrc_applied[ix.dadr] = tau
+            mujoco.mj_step2(m, d)
+            task_sum += tau - d.qfrc_bias[ix.dadr]
         # mj_step2 integrated qpos but the kinematics, Jacobian and efc are still those
         # of the positions the contact forces acted at
         tau_c = (d.qfrc_constraint - native_limit_torque(m, d))[ix.dadr]
         mujoco.mj_jacSite(m, d, jp, jr, ix.site)
         jac = np.vstack([jp[:, ix.dadr], jr[:, ix.dadr]])
         f_sum += np.linalg.solve(jac @ jac.T + 1e-9 * np.eye(6), jac @ tau_c)[:3]
-        task_sum += tau - d.qfrc_bias[ix.dadr]
         true_sum += tau_c
     qdd = (d.qvel - qd0) / config.dt
     mq = np.zeros(m.nv)
     mujoco.mj_mulM(m, d, mq, qdd)
-    return f_sum / n, mq[ix.dadr] - task_sum / n, true_sum / n
+    tau_hat = mq[ix.dadr] - task_sum / n
+    if actuators:  # the model torques c + g - passive of the last substep's start state
+        tau_hat += (d.qfrc_bias - d.qfrc_passive)[ix.dadr]
+    return f_sum / n, tau_hat, true_sum / n
 
 
 def native_observe(m: mujoco.MjModel, d: mujoco.MjData, ix: ArmIndices | None = None):
@@ -442,6 +537,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
     n_sub = config.n_substeps
     dadr = jnp.asarray(ix.dadr)
     site, body = ix.site, ix.body
+    obj = int(m.jnt_qposadr[m.joint("box").id])  # box centre: qpos[obj:obj + 3]
     r_des = jnp.asarray(R_DES, dtype)
     k_rot, d_rot, d_null = (jnp.asarray(v, dtype) for v in (config.k_rot, config.d_rot, config.d_null))
     lam2 = jnp.asarray(config.pinv_damping**2, dtype)
@@ -470,9 +566,42 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             xd=jac[:3] @ d.qvel[dadr],
             xdd=zeros3,
             f_ext=state.f_ext,
+            x_obj=d.qpos[obj:obj + 3],
             tau_ext=state.tau_ext,
             tau_ext_true=state.tau_ext_true,
         )
+
+    def contact_wrench(d):
+        """(tau_c (7,) contact torques on the arm, (6,) least-squares wrench) of the last step."""
+        impl = d._impl
+        lim = (impl.efc_type == limit_type).astype(dtype)
+        tau_c = (d.qfrc_constraint - impl.efc_J.T @ (impl.efc_force * lim))[dadr]
+        jac = jacobian(d)
+        return tau_c, jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6, dtype=dtype), jac @ tau_c)
+
+    def step_actuators(state: ArmState, action: Action) -> ArmState:
+        ctrl = impedance_controls(jnp.asarray(action.x_d, dtype), jnp.asarray(action.k, dtype),
+                                  jnp.asarray(action.kappa_v, dtype))
+
+        def substep(carry, _):
+            d, f_sum, act_sum, true_sum = carry
+            d = mjx.step(mx, d)  # kinematics and efc stay those of the pre-step state
+            tau_c, wrench = contact_wrench(d)
+            return (d, f_sum + wrench[:3], act_sum + d.qfrc_actuator[dadr], true_sum + tau_c), None
+
+        qd0 = state.data.qvel
+        carry = (state.data.replace(ctrl=ctrl), zeros3, zeros7, zeros7)
+        if config.unroll_substeps:
+            for _ in range(n_sub):
+                carry, _ = substep(carry, None)
+        else:
+            carry, _ = jax.lax.scan(substep, carry, None, length=n_sub)
+        d, f_sum, act_sum, true_sum = carry
+        qdd = (d.qvel - qd0) / dt
+        # M, bias and passive of the last substep's start state (as the native backend)
+        model = mjx.mul_m(mx, d, qdd) + d.qfrc_bias - d.qfrc_passive
+        tau_hat = model[dadr] - act_sum / n_sub
+        return ArmState(data=d, f_ext=f_sum / n_sub, tau_ext=tau_hat, tau_ext_true=true_sum / n_sub)
 
     def step(state: ArmState, action: Action) -> ArmState:
         x_d = jnp.asarray(action.x_d, dtype)
@@ -496,11 +625,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             d = mjx_forward.fwd_actuation(mx, d)  # step2
             d = mjx_forward.fwd_acceleration(mx, d)
             d = mjx_solver.solve(mx, d)
-            impl = d._impl
-            lim = (impl.efc_type == limit_type).astype(dtype)
-            tau_c = d.qfrc_constraint - impl.efc_J.T @ (impl.efc_force * lim)
-            tau_c = tau_c[dadr]  # contact torques on the arm
-            wrench = jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6, dtype=dtype), jac @ tau_c)
+            tau_c, wrench = contact_wrench(d)  # contact torques on the arm
             d = mjx.euler(mx, d)
             return (d, f_sum + wrench[:3], task_sum + tau_task, true_sum + tau_c), None
 
@@ -524,7 +649,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
         n_steps=config.n_steps,
         reset=reset,
         observe=observe,
-        step=step,
+        step=step_actuators if config.controller == "actuators" else step,
         bound=config.bound,
     )
 

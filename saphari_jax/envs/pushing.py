@@ -35,6 +35,8 @@ from saphari_jax.rollout import Action, Env, Obs
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the seed
+BOX_Z = 0.049793  # m, box centre at its resting depth for 2 kg (pushing.xml)
+BOX_AHEAD = 0.07  # m, box centre ahead of the pusher point when touching (radius 0.02 + 0.05)
 ASSET = "pushing.xml"
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
@@ -178,6 +180,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps
     qadr, dadr = jnp.asarray(qadr), jnp.asarray(dadr)
+    obj = int(m.jnt_qposadr[m.joint("box").id])  # box centre: qpos[obj:obj + 3]
 
     def reset(key: jax.Array) -> PushState:
         del key  # deterministic start
@@ -190,6 +193,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
             xd=d.qvel[dadr],
             xdd=jnp.zeros(3, dtype),
             f_ext=state.f_ext,
+            x_obj=d.qpos[obj:obj + 3],
         )
 
     def step(state: PushState, action: Action) -> PushState:
