@@ -37,6 +37,10 @@ VARIANTS = {  # solver presets (PushingConfig overrides) measured side by side
     "default": {},
     "fast": {"iterations": 2, "ls_iterations": 4},
     "iter1": {"iterations": 1, "ls_iterations": 4},
+    "fast_pyramidal": {"iterations": 2, "ls_iterations": 4, "cone": "pyramidal"},
+    "iter1_pyramidal": {"iterations": 1, "ls_iterations": 4, "cone": "pyramidal"},
+    "fast_pyramidal_ls2": {"iterations": 2, "ls_iterations": 2, "cone": "pyramidal"},
+    "cg_pyramidal": {"solver": "cg", "iterations": 4, "ls_iterations": 4, "cone": "pyramidal"},
 }
 
 
@@ -59,10 +63,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--update-reuse", type=int, default=5, help="sigma reused rollouts in (c)")
     p.add_argument("--scaling-k", type=int, nargs="+", default=None, help="K of the scaling table")
     p.add_argument("--scaling-n", type=int, nargs="+", default=None, help="N (control steps) of the scaling table")
+    p.add_argument("--arm-batches", type=int, nargs="*", default=None,
+                   help="MJX batch sizes of the 7-DoF arm (default: none on CPU, where MJX runs it at "
+                        "~100 steps/s, 4096 on GPU); its native backend runs at --native-batches")
     p.add_argument("--repeats", type=int, default=2, help="timed calls per figure (best is kept)")
     p.add_argument("--skip", nargs="*", default=[],
                    choices=["raw", "full", "update", "mjx_update", "loop", "rollout", "native", "scaling",
-                            "accuracy"], help="parts to leave out")
+                            "accuracy", "arm", "arm_native", "arm_mjx"], help="parts to leave out")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -133,16 +140,17 @@ def markdown(data: dict) -> str:
              "env-steps/s = physics steps per second summed over the batch (dt_physics = "
              f"{m['physics_dt_s']} s, {m['n_substeps']} physics steps per 10 ms control step). "
              "Ratios: (b) against (a) at the same batch and variant; everything else against (d) "
-             "measured in the same run.", ""]
+             "measured in the same run; the arm's rows also against the floating pusher's (e+) or (b) "
+             "row at the same batch (vs pusher).", ""]
     tp = [r for r in data["rows"] if r.get("kind") == "throughput"]
     if tp:
         lines += ["| part | what | variant | batch | env-steps/s | control steps/s | vs (a) | vs (d) | "
-                  "compile s | host maxrss MB | dev peak MB |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "vs pusher | compile s | host maxrss MB | dev peak MB |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in tp:
             lines.append("| " + " | ".join(_fmt(r.get(k)) for k in (
                 "part", "what", "variant", "batch", "physics_steps_per_s", "control_steps_per_s",
-                "ratio_vs_raw", "ratio_vs_loop", "compile_s", "host_maxrss_mb",
+                "ratio_vs_raw", "ratio_vs_loop", "ratio_vs_pusher", "compile_s", "host_maxrss_mb",
                 "dev_peak_bytes_in_use_mb")) + " |")
         lines.append("")
     sc = [r for r in data["rows"] if r.get("kind") == "scaling"]
@@ -411,6 +419,55 @@ def bench_mjx(rec, variant, pcfg, basis, cost, theta, w, forces, batches, loop_r
                     diverged=int(np.sum(np.asarray(res.diverged))), config=dataclasses.asdict(pcfg))
 
 
+def _pusher_rate(rec, part, batch):
+    """The floating pusher's rate of `part` at `batch` measured earlier in this run (or None)."""
+    rates = [r["physics_steps_per_s"] for r in rec.rows
+             if r.get("part") == part and r.get("batch") == batch and r.get("variant", "default") == "default"]
+    return rates[0] if rates else None
+
+
+def bench_arm(rec, precision, batches, native_batches, duration, loop_rate, repeats):
+    """The 7-DoF arm next to the floating pusher: native backend (CPU threads) and MJX, per batch."""
+    import jax
+
+    from experiments.push import PushConfig
+    from saphari_jax.cdmp import cdmp_policy
+    from saphari_jax.native import native_batched_rollout
+    from saphari_jax.rollout import batched_rollout
+
+    for controller in ("actuators", "projected"):
+        cfg = PushConfig(robot="arm", seeds=(0,), demo_t_start=0.0, demo_t_move=min(4.4, float(duration)),
+                         total_rollouts=10, physics={"duration": float(duration), "precision": precision,
+                                                     "controller": controller})
+        env, basis, cost, learner, state, theta, w = _nominal(cfg)
+        pcfg = cfg.physics_config()
+        steps_per = pcfg.n_steps * pcfg.n_substeps
+        runs = []
+        if controller == "actuators" and "arm_native" not in rec.skip:
+            runs += [("arm-native", b, native_batched_rollout(pcfg, basis, cost), "e+") for b in native_batches]
+        if "arm_mjx" not in rec.skip and batches:
+            full = batched_rollout(env, cdmp_policy(basis), cost)
+            runs += [("arm-mjx", b, full, "b") for b in batches]
+        for part, b, f, pusher_part in runs:
+            params = _batch_params(theta, b, jax.random.key(b))
+            keys = jax.random.split(jax.random.key(0), b)
+            t0 = time.perf_counter()
+            if part == "arm-mjx":
+                f = f.lower(params, w, keys).compile()
+            jax.block_until_ready(f(params, w, keys))
+            first = time.perf_counter() - t0
+            t, ts, res = _best(lambda: jax.block_until_ready(f(params, w, keys)), repeats)
+            rate = b * steps_per / t
+            ref = _pusher_rate(rec, pusher_part, b)
+            what = ("7-DoF arm, native backend rollout + JAX costs" if part == "arm-native"
+                    else "7-DoF arm, MJX full step (engine, on-device costs)")
+            rec.add(kind="throughput", part=part, what=f"{what}, controller {controller}", variant=controller,
+                    batch=b, seconds=t, times=ts, compile_s=first - t, physics_steps_per_s=rate,
+                    control_steps_per_s=rate / pcfg.n_substeps, ratio_vs_loop=rate / loop_rate,
+                    ratio_vs_pusher=rate / ref if ref else None,
+                    diverged=int(np.sum(np.asarray(res.diverged))), duration_s=float(duration))
+
+
 def bench_update(rec, args, precision, learners, loop_rate, physics, variant, native_too):
     """(c) whole C-PI2 updates: S learners vmapped (MJX) and the native update."""
     import jax
@@ -587,6 +644,9 @@ def main(args: argparse.Namespace) -> int:
         for v in variants:
             pv = dataclasses.replace(pcfg, **VARIANTS[v])
             bench_mjx(rec, v, pv, basis, cost, theta, w, forces, batches, loop_rate, args.repeats)
+    if "arm" not in rec.skip:
+        arm_batches = args.arm_batches if args.arm_batches is not None else ([4096] if gpu else [])
+        bench_arm(rec, precision, arm_batches, args.native_batches, duration, loop_rate, args.repeats)
     if "update" not in rec.skip:
         uv = args.update_variant or ("fast" if gpu else "default")
         bench_update(rec, args, precision, learners, loop_rate, VARIANTS[uv], uv, native_too=not gpu)

@@ -12,7 +12,7 @@ from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper,
                               temporal_weights, validate_hyper)
 from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
 from saphari_jax import (basis, cdmp, checkpoint, costs, cpi2 as cpi2_module, demos, envs, learn,
-                         modulation, native, noise, rollout as rollout_module)
+                         modulation, native, native_arm, noise, rollout as rollout_module)
 from saphari_jax.modulation import (Obstacle, PointCloud, ellipsoid, gamma_params, integrate,
                                     modulated_velocity, modulation_matrix, optimal_velocity,
                                     point_cloud, quadratic_lyapunov, solve_lyapunov, sphere)
@@ -23,8 +23,10 @@ from saphari_jax.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, 
 
 __all__ = [
     # submodules (one idea each; listed so the API reference documents them)
-    "basis", "cdmp", "checkpoint", "costs", "demos", "envs", "learn", "native", "noise", "modulation",
-    # the functional API "Obstacle", "PointCloud", "ellipsoid", "gamma_params", "integrate",
+    "basis", "cdmp", "checkpoint", "costs", "demos", "envs", "learn", "native", "native_arm", "noise",
+    "modulation",
+    # the functional API
+    "Obstacle", "PointCloud", "ellipsoid", "gamma_params", "integrate",
     "modulated_velocity", "modulation_matrix", "optimal_velocity", "point_cloud",
     "quadratic_lyapunov", "solve_lyapunov", "sphere",
     "Action", "Basis", "CDMPParams", "CPI2", "CPI2Hyper", "CPI2Info", "CPI2State", "Cost", "Env",

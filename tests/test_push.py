@@ -76,9 +76,14 @@ def _cmd(out, cfg_path, *extra):
 
 @pytest.mark.slow
 def test_kill_and_resume_loses_nothing(tmp_path):
-    """SIGKILL a run after its second checkpoint; --resume gives the uninterrupted table."""
+    """SIGKILL a run after its second checkpoint; --resume gives the uninterrupted table.
+
+    On the native backend (each process compiles in ~5 s instead of ~25 s on MJX); the
+    checkpoint and resume logic is the runner's, shared by both backends, and the sweep's
+    kill-and-resume test covers it on MJX.
+    """
     cfg_path = tmp_path / "tiny.json"
-    cfg_path.write_text(json.dumps(TINY))
+    cfg_path.write_text(json.dumps(dict(TINY, backend="native", total_rollouts=100)))
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     full = tmp_path / "full"
@@ -98,7 +103,7 @@ def test_kill_and_resume_loses_nothing(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert 2 <= n_done < 4, n_done  # killed part-way
+    assert 2 <= n_done < 20, n_done  # killed part-way
     with pytest.raises(subprocess.CalledProcessError):  # refuses to overwrite without --resume
         subprocess.run(_cmd(cut, cfg_path), check=True, env=env, capture_output=True, timeout=900)
     subprocess.run(_cmd(cut, cfg_path, "--resume"), check=True, env=env, capture_output=True,
@@ -128,5 +133,11 @@ def test_native_backend_runs_the_push_loop(tmp_path):
     push.run(cfg, str(tmp_path), progress=False)
     rows = _read_rows(tmp_path)
     assert len(rows) == cfg.n_tells and all(np.isfinite(float(r["cost"])) for r in rows)
+    # the arm runs natively on its "actuators" controller; "projected" needs MJX
+    assert push.PushConfig.from_dict({"backend": "native", "robot": "arm"}).validate().physics_config().controller \
+        == "actuators"
+    with pytest.raises(ValueError, match="controller"):
+        push.PushConfig.from_dict({"backend": "native", "robot": "arm",
+                                   "physics": {"controller": "projected"}}).validate()
     with pytest.raises(ValueError, match="backend"):
-        push.PushConfig.from_dict({"backend": "native", "robot": "arm"}).validate()
+        push.PushConfig.from_dict({"backend": "cuda"}).validate()
