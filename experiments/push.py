@@ -313,6 +313,8 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
         rolls[r["tell"] - 1] = r["rollouts"]
     curve[:, -1], rolls[-1] = c1, cfg.total_rollouts
     ratio = np.asarray(c0) / np.asarray(c1)
+    # the seed's cost has no box term: flag learned policies that stopped pushing the box
+    skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
     metrics = {
         "config": cfg.to_dict(),
         "initial": init,
@@ -320,6 +322,7 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
         "cost_ratio_initial_over_final": ratio.tolist(),
         "cost_ratio_mean": float(np.mean(ratio)),
         "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
+        "seeds_no_longer_pushing_the_box": skipped,
         "timing_s": timing,
     }
     with open(os.path.join(out, "metrics.json"), "w") as f:
@@ -383,3 +386,8 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
           f"(learned, per seed: {', '.join(f'{v:.2f}' for v in final['box_travel'])}); "
           f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). "
           f"Wrote {out}")
+    if skipped:
+        print(f"push: note: the learned policies of seed(s) {skipped} moved the box less than half as far as "
+              f"the demonstration did (they lift the pusher over it or slip past): the seed's cost "
+              f"(eqs. 21-24) has no term for the box. w_obj (--w-obj 5e8) adds one; README, 'What the "
+              f"pushing reproduction measured'.")

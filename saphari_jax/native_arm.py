@@ -12,7 +12,7 @@ in float64 NumPy, with the same definitions as the MJX env:
 * tau_ext (T_ext of eq. 22): M(s) (qdot_{i+1} - qdot_i) / dt + (qfrc_bias - qfrc_passive)(s)
   - mean_k qfrc_actuator_k, with s the state the last substep of the period started from;
 * f_ext: the Cartesian force estimated from tau_ext as a real arm does, the least-squares
-  wrench w with J(q_{i+1})^T w = tau_ext (the MJX env reports the simulated contact force
+  wrench w with J(s)^T w = tau_ext (the MJX env reports the simulated contact force
   instead; the two agree to the estimate's error, tests/test_native_arm.py);
 * x_obj: the box centre at the end of each control period;
 * tau_ext_true: not available here (MuJoCo's constraint forces are not recorded); None.
@@ -64,9 +64,10 @@ class NativeArm:
         return arm.impedance_controls(x_d, k, kappa_v)
 
     def simulate(self, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ctrl (B, N, 15) -> states (B, N n_sub, nstate), sensordata (B, N n_sub, 7).
+        """ctrl (B, N, 15) -> states (B, N n_sub, nstate), sensordata (B, N n_sub, 13).
 
-        Row j holds the state after physics step j + 1 and the actuator torques of step j + 1.
+        Row j holds the state after physics step j + 1 and the sensors of step j + 1: the
+        actuator torques it applied (7) and the pusher's x, xd (6) at the state it started from.
         """
         ctrl = np.asarray(ctrl, np.float64)
         b, n = ctrl.shape[:2]
@@ -81,34 +82,33 @@ class NativeArm:
         return out, sens
 
     def observations(self, states: np.ndarray, sens: np.ndarray, sched=None) -> dict:
-        """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3), tau_ext (B, N, 7)."""
+        """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3), tau_ext (B, N, 7).
+
+        x and xd come from the site sensors (row m holds the sensors of the state after
+        physics step m); M, bias and passive from one evaluation per control step at s.
+        """
         m, d, ix = self.model, self._post, self.ix
         b, ns, _ = states.shape
         n, n_sub = ns // self.n_sub, self.n_sub
-        dadr, site = ix.dadr, ix.site
+        dadr, site, na = ix.dadr, ix.site, arm.N_ARM
         x, xd = np.empty((b, n + 1, 3)), np.empty((b, n + 1, 3))
-        tau = np.empty((b, n, arm.N_ARM))
-        f = np.empty((b, n, 3))
-        act = sens.reshape(b, n, n_sub, -1).mean(axis=2)  # (B, N, 7) mean qfrc_actuator
+        x[:, :n], xd[:, :n] = sens[:, ::n_sub, na:na + 3], sens[:, ::n_sub, na + 3:na + 6]
+        act = sens[..., :na].reshape(b, n, n_sub, na).mean(axis=2)  # (B, N, 7) mean qfrc_actuator
+        model_tau = np.empty((b, n, m.nv))  # M(s) qdd + bias(s) - passive(s)
+        jac = np.empty((b, n, 6, na))
         jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mq, bias = np.zeros(m.nv), np.zeros(m.nv)
-        eye6 = 1e-9 * np.eye(6)
         for r in range(b):
             full = np.concatenate([self.state0[None], states[r]])  # (ns + 1, nstate): row j after step j
             q_all, v_all = full[:, self.iq], full[:, self.iv]
-            for i in range(n + 1):
-                j = i * n_sub  # end of control period i - 1 (the start for i = 0)
-                d.qpos[:], d.qvel[:] = q_all[j], v_all[j]
-                mujoco.mj_kinematics(m, d)
-                mujoco.mj_comPos(m, d)
-                mujoco.mj_jacSite(m, d, jp, jr, site)
-                x[r, i] = d.site_xpos[site]
-                xd[r, i] = jp @ d.qvel
-                if i == 0:
-                    continue
-                jac = np.vstack([jp[:, dadr], jr[:, dadr]])
-                s = j - 1  # the state the period's last substep started from
-                qdd = (v_all[j] - v_all[j - n_sub]) / self.dt
+            d.qpos[:], d.qvel[:] = q_all[-1], v_all[-1]  # the final state has no sensor row
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, jp, None, site)
+            x[r, n], xd[r, n] = d.site_xpos[site], jp @ d.qvel
+            qdd = (v_all[n_sub::n_sub] - v_all[:-1:n_sub]) / self.dt  # (N, nv) over each period
+            for i in range(n):
+                s = (i + 1) * n_sub - 1  # the state the period's last substep started from
                 d.qpos[:], d.qvel[:] = q_all[s], v_all[s]
                 mujoco.mj_kinematics(m, d)
                 mujoco.mj_comPos(m, d)
@@ -116,10 +116,13 @@ class NativeArm:
                 mujoco.mj_comVel(m, d)
                 mujoco.mj_passive(m, d)
                 mujoco.mj_rne(m, d, 0, bias)
-                mujoco.mj_mulM(m, d, mq, qdd)
-                t_hat = (mq + bias - d.qfrc_passive)[dadr] - act[r, i - 1]
-                tau[r, i - 1] = t_hat
-                f[r, i - 1] = np.linalg.solve(jac @ jac.T + eye6, jac @ t_hat)[:3]
+                mujoco.mj_mulM(m, d, mq, qdd[i])
+                mujoco.mj_jacSite(m, d, jp, jr, site)
+                model_tau[r, i] = mq + bias - d.qfrc_passive
+                jac[r, i, :3], jac[r, i, 3:] = jp[:, dadr], jr[:, dadr]
+        tau = model_tau[..., dadr] - act
+        jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-9 * np.eye(6)
+        f = np.linalg.solve(jjt, (jac @ tau[..., None]))[..., :3, 0]  # least-squares wrench, force part
         obj = 1 + int(m.jnt_qposadr[m.joint("box").id])
         return {"x": x, "xd": xd, "f_ext": f, "tau_ext": tau,
                 "x_obj": states[:, n_sub - 1::n_sub, obj:obj + 3].copy()}

@@ -351,10 +351,13 @@ def _add_impedance_actuators(spec: mujoco.MjSpec, config: ArmConfig, sensors: bo
     for i in range(1, N_ARM + 1):
         spec.body(f"link{i}").gravcomp = 1.0
         spec.joint(f"j{i}").damping = [config.d_null, 0.0, 0.0]  # linear term only
-    if sensors:  # qfrc_actuator per joint, recorded by mujoco.rollout (native backend)
-        for j in ARM_JOINTS:
+    if sensors:  # recorded by mujoco.rollout (native backend): qfrc_actuator per joint (7),
+        for j in ARM_JOINTS:  # then the pusher site's position (3) and velocity (3)
             spec.add_sensor(name=f"act_{j}", type=mujoco.mjtSensor.mjSENS_JOINTACTFRC,
                             objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=j)
+        for name, kind in (("x", mujoco.mjtSensor.mjSENS_FRAMEPOS), ("xd", mujoco.mjtSensor.mjSENS_FRAMELINVEL)):
+            spec.add_sensor(name=f"pusher_{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                            objname="pusher")
 
 
 def impedance_controls(x_d: jax.Array, k: jax.Array, kappa_v: jax.Array, xp=jnp) -> jax.Array:
