@@ -108,9 +108,9 @@ class SweepConfig:
         if not isinstance(self.base, dict):
             raise ValueError("sweep config: 'base' must be an object of PushConfig fields")
         push.PushConfig.from_dict(self.base)  # unknown base keys; base may fix a swept key
-        if self.base.get("backend", "mjx") != "mjx":
-            raise ValueError("sweep config: base.backend must be 'mjx'; the sweep shards learners "
-                             "over JAX devices (use `saphari-jax push --backend native` for CPU threads)")
+        if self.base.get("backend", "mjx") not in ("mjx", "native"):
+            raise ValueError(f"sweep config: base.backend={self.base['backend']!r}; allowed: 'mjx' (sharded "
+                             "over JAX devices) or 'native' (MuJoCo C across this host's CPU threads)")
         if not isinstance(self.grid, dict):
             raise ValueError("sweep config: 'grid' must map swept keys to lists of values")
         for k, vals in self.grid.items():
@@ -301,8 +301,13 @@ def build_groups(cfg: SweepConfig):
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
         ws = [push.make_weights(dataclasses.replace(pc, **{k: lab[k] for k in WEIGHTS}), dt) for lab in labs]
         w = jax.tree.map(lambda *a: jnp.stack(a), *ws)
+        batched = None
+        if pc.backend == "native":  # all S_g learners in one mujoco.rollout call per update
+            from saphari_jax.native import make_native_update
+
+            batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True)
         groups.append(runner.Group(make_update(learner, env, basis, cost), states, w,
-                                   [lab["seed"] for lab in labs], labs))
+                                   [lab["seed"] for lab in labs], labs, batched_update=batched))
     return groups, pc
 
 
@@ -311,6 +316,9 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         process_id=None) -> int:
     """Runs the sweep and writes every output into `out`."""
     cfg.validate()
+    if cfg.base.get("backend") == "native" and (distributed or (cpu_devices or 1) > 1):
+        raise ValueError("sweep: base.backend 'native' runs on this host's CPU threads; it cannot be "
+                         "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
     hcfg = cfg.hash_dict()
     resume_from = runner.prepare_folder(out, hcfg, resume)  # before any compile
     t_start = time.perf_counter()
@@ -322,8 +330,9 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         os.makedirs(out, exist_ok=True)
     groups, pc = build_groups(cfg)
     t_build = time.perf_counter() - t_start
+    native = pc.backend == "native"  # host-side updates: plain arrays, no device sharding
     _, rows, timing = runner.run_groups(groups, pc.n_tells, out, hcfg, resume_from, progress,
-                                        mesh=mesh, final_eval=True)
+                                        mesh=None if native else mesh, final_eval=True)
     rows.sort(key=lambda r: (r["learner"], r["tell"]))
     timing.update(build_s=t_build, total_s=time.perf_counter() - t_start)
     devices = {"backend": jax.default_backend(), "n_devices": jax.device_count(),

@@ -201,11 +201,9 @@ def test_cartesian_force_and_push(native_push):
     assert np.abs(np.degrees(2 * np.arctan2(z, w))).max() < 5.0  # the flat face holds the yaw
 
 
-@pytest.mark.slow
-def test_mjx_matches_native_mujoco(native_push):
-    """One batch-1 MJX rollout through the engine vs native MuJoCo, same controller."""
+def mjx_push_line(config):
+    """One batch-1 MJX rollout through the engine of `push_line` under `config`, traced."""
     with jax.enable_x64(True):
-        config = arm.ArmConfig(duration=T_ORACLE)
         env = arm.make_env(config)
         k = K_INIT * jnp.eye(3)
         x0 = jnp.asarray(arm.X_START)
@@ -223,7 +221,14 @@ def test_mjx_matches_native_mujoco(native_push):
             control_weight=lambda cp: jnp.zeros((3, 3)),
         )
         run = jax.jit(lambda p, key: rollout(env, policy, cost, p, None, key, trace=True))
-        res = jax.block_until_ready(run(jnp.array([0.0, V_PUSH, 0.0]), jax.random.PRNGKey(0)))
+        return jax.block_until_ready(run(jnp.array([0.0, V_PUSH, 0.0]), jax.random.PRNGKey(0)))
+
+
+@pytest.mark.slow
+def test_mjx_matches_native_mujoco(native_push):
+    """One batch-1 MJX rollout through the engine vs native MuJoCo, same controller."""
+    config = arm.ArmConfig(duration=T_ORACLE)
+    res = mjx_push_line(config)
     obs, n = res.trace.obs, config.n_steps
     b = {k: v[:n] for k, v in native_push.items()}
     x = np.asarray(obs.x)

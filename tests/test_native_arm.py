@@ -9,7 +9,6 @@ import dataclasses
 import json
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -17,8 +16,7 @@ from experiments import push
 from saphari_jax.envs import arm
 from saphari_jax.native import NativeBackendError, make_native_update
 from saphari_jax.native_arm import NativeArm
-from saphari_jax.rollout import Action, Cost, Policy, rollout
-from test_arm import K_INIT, KAPPA_V, native_run, push_line, smooth
+from test_arm import K_INIT, KAPPA_V, mjx_push_line, native_run, push_line, smooth
 
 CONFIG = arm.ArmConfig(controller="actuators", duration=3.0)
 # mujoco.rollout and the Python loop run the same C code on the same model: rounding only
@@ -117,22 +115,8 @@ def test_native_arm_reproduction_learns(tmp_path):
 @pytest.mark.slow
 def test_mjx_actuators_matches_native(oracle):
     """The MJX arm env on the "actuators" controller vs native MuJoCo, batch 1, 1.2 s."""
-    with jax.enable_x64(True):
-        config = dataclasses.replace(CONFIG, duration=1.2)
-        env = arm.make_env(config)
-        k = K_INIT * jnp.eye(3)
-        x0 = jnp.asarray(arm.X_START)
-
-        def act(params, pstate, i, obs):
-            x_d = x0 + params * (i + 1) * config.dt
-            cmd = k @ (x_d - obs.x) - KAPPA_V * obs.xd
-            return Action(x_d=x_d, k=k, command=cmd, kappa_v=jnp.asarray(KAPPA_V)), pstate
-
-        policy = Policy(init=lambda p, key: (), act=act)
-        cost = Cost(step=lambda cp, o, a: (jnp.linalg.norm(o.tau_ext), {}),
-                    terminal=lambda cp, o: jnp.zeros(()), control_weight=lambda cp: jnp.zeros((3, 3)))
-        run = jax.jit(lambda p, key: rollout(env, policy, cost, p, None, key, trace=True))
-        res = jax.block_until_ready(run(jnp.array([0.0, 0.1, 0.0]), jax.random.PRNGKey(0)))
+    config = dataclasses.replace(CONFIG, duration=1.2)
+    res = mjx_push_line(config)
     n = config.n_steps
     x, t_est = np.asarray(res.trace.obs.x), np.asarray(res.trace.obs.tau_ext)
     j = int(0.5 / config.dt)

@@ -33,8 +33,11 @@ def test_default_reproduction_learns(tmp_path):
 
 @pytest.mark.slow
 def test_box_term_keeps_the_box_pushed(tmp_path):
-    """w_obj = 5e8 (README): every learned policy still delivers the box; native backend, ~40 s."""
-    cfg = push.PushConfig(backend="native", w_obj=5e8)
+    """w_obj = 5e8 (README): every learned policy still delivers the box; native backend, ~25 s.
+
+    Seeds 1 and 2 are two that stop pushing under the seed's cost (README).
+    """
+    cfg = push.PushConfig(backend="native", w_obj=5e8, seeds=(0, 1, 2))
     push.run(cfg, str(tmp_path), progress=False)
     m = json.loads((tmp_path / "metrics.json").read_text())
     ratio = np.asarray(m["cost_ratio_initial_over_final"])

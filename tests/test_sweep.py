@@ -212,8 +212,19 @@ def test_four_devices_match_one(reference):
                 assert math.isclose(va, vb, rel_tol=DEVICE_RTOL, abs_tol=1e-12), (k, va, vb)
 
 
-def test_native_backend_refused_before_compile():
+def test_native_backend_sweep(tmp_path):
+    """base.backend 'native': the same table from MuJoCo C on CPU threads; no sharding."""
     from experiments import sweep
 
     with pytest.raises(ValueError, match="backend"):
-        sweep.SweepConfig.from_dict({"base": {"backend": "native"}, "grid": {"xi_x": [0.01]}}).validate()
+        sweep.SweepConfig.from_dict({"base": {"backend": "cuda"}, "grid": {"xi_x": [0.01]}}).validate()
+    cfg = sweep.SweepConfig.from_dict(dict(TINY, base=dict(TINY["base"], backend="native")))
+    with pytest.raises(ValueError, match="cannot be sharded"):
+        sweep.run(cfg, str(tmp_path / "sharded"), progress=False, plots=False, cpu_devices=2)
+    assert not (tmp_path / "sharded").exists()  # refused before anything was written
+    sweep.run(cfg, str(tmp_path / "native"), progress=False, plots=False)
+    rows = _rows(tmp_path / "native")
+    assert len(rows) == 6 * (N_TELLS + 1)  # 2 noise levels x 3 seeds, every tell and the final policy
+    assert all(math.isfinite(float(r["cost"])) for r in rows)
+    best = json.loads((tmp_path / "native" / "summary.json").read_text())["best"]
+    assert best["swept"]["xi_x"] in (0.005, 0.02) and math.isfinite(best["cost_mean"])

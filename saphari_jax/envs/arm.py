@@ -582,6 +582,14 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
         jac = jacobian(d)
         return tau_c, jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6, dtype=dtype), jac @ tau_c)
 
+    def run_substeps(substep, carry):
+        """The n_substeps physics steps of one control step: scanned, or unrolled in Python."""
+        if config.unroll_substeps:
+            for _ in range(n_sub):
+                carry, _ = substep(carry, None)
+            return carry
+        return jax.lax.scan(substep, carry, None, length=n_sub)[0]
+
     def step_actuators(state: ArmState, action: Action) -> ArmState:
         ctrl = impedance_controls(jnp.asarray(action.x_d, dtype), jnp.asarray(action.k, dtype),
                                   jnp.asarray(action.kappa_v, dtype))
@@ -593,13 +601,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             return (d, f_sum + wrench[:3], act_sum + d.qfrc_actuator[dadr], true_sum + tau_c), None
 
         qd0 = state.data.qvel
-        carry = (state.data.replace(ctrl=ctrl), zeros3, zeros7, zeros7)
-        if config.unroll_substeps:
-            for _ in range(n_sub):
-                carry, _ = substep(carry, None)
-        else:
-            carry, _ = jax.lax.scan(substep, carry, None, length=n_sub)
-        d, f_sum, act_sum, true_sum = carry
+        d, f_sum, act_sum, true_sum = run_substeps(substep, (state.data.replace(ctrl=ctrl), zeros3, zeros7, zeros7))
         qdd = (d.qvel - qd0) / dt
         # M, bias and passive of the last substep's start state (as the native backend)
         model = mjx.mul_m(mx, d, qdd) + d.qfrc_bias - d.qfrc_passive
@@ -633,13 +635,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             return (d, f_sum + wrench[:3], task_sum + tau_task, true_sum + tau_c), None
 
         qd0 = state.data.qvel
-        carry = (state.data, zeros3, zeros7, zeros7)
-        if config.unroll_substeps:
-            for _ in range(n_sub):
-                carry, _ = substep(carry, None)
-        else:
-            carry, _ = jax.lax.scan(substep, carry, None, length=n_sub)
-        d, f_sum, task_sum, true_sum = carry
+        d, f_sum, task_sum, true_sum = run_substeps(substep, (state.data, zeros3, zeros7, zeros7))
         # M qdd + bias - measured torque = M qdd - mean(tau - bias), qdd by finite difference
         qdd = (d.qvel - qd0) / dt
         tau_hat = mjx.mul_m(mx, d, qdd)[dadr] - task_sum / n_sub
