@@ -33,9 +33,10 @@ very same model with open-loop controls held over the control period:
                                              tool relative to R_DES; = -e_R to 2nd order)
     tau = J^T [F; M] + g(q) - d_null qdot   gravity by body gravcomp, joint damping d_null
 
-i.e. the damping in the redundant directions is plain joint damping (it also adds about
+i.e. the damping in the redundant directions is plain joint damping (by a rough estimate it adds
 d_null / 0.5^2 ~ 4 N s/m of Cartesian damping next to kappa_v = 40) and Coriolis and
-centrifugal torques are not compensated (under 0.1 N m at pushing speeds).
+centrifugal torques are not compensated (measured at most 0.11 N m per joint along the
+demonstrated reach, 0.08 N m while pushing).
 
 External torques, per control step (dt = n_substeps physics steps):
 
