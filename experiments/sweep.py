@@ -381,6 +381,8 @@ def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
             "improvement_mean": float(np.mean(c0 / cf)),
             "vel_err_mean": float(np.mean([r["vel_err"] for r in fr])),
             "f_ext_mean": float(np.mean([r["f_ext"] for r in fr])),
+            # m, where the final policies leave the box (the seed's cost never mentions it)
+            "box_dist_mean": float(np.mean([r.get("final_box_dist", np.nan) for r in fr])),
             "k_eig_mean": [float(np.mean([r[f"k_eig_{i}"] for r in fr])) for i in range(3)],
             "n_nonfinite": int(np.sum(bad)),
             "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),
@@ -511,6 +513,7 @@ def print_summary(summary: dict, out: str) -> None:
     print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} "
           f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over seeds, "
           f"worst seed {rob['worst_seed_cost']:.4g}, rank per seed {rob['rank_per_seed']}, "
-          f"improvement {b['improvement_mean']:.2f}x")
+          f"improvement {b['improvement_mean']:.2f}x; the box ends {b['box_dist_mean']:.3f} m from its "
+          f"goal on average (demonstration: about 0.02 m)")
     r = summary["most_robust_worst_case"]
     print(f"lowest worst-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")

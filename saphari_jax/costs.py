@@ -105,6 +105,9 @@ def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action, ext_source: s
     metrics = {"vel_err": g, "f_ext": f_ext, "acc": acc, "k_eig": lam, "speed": speed}
     if tau is not None:
         metrics["tau_ext"] = safe_norm(tau)
+    x_obj = getattr(obs, "x_obj", None)
+    if x_obj is not None:  # m, the box's distance from x_obj_goal; "final_": reported at t_N
+        metrics["final_box_dist"] = safe_norm(w.x_obj_goal - x_obj)
     return q, metrics
 
 

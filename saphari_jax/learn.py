@@ -21,7 +21,7 @@ class UpdateInfo(NamedTuple):
 
     cpi2: CPI2Info  # the learner's diagnostics
     diverged: jax.Array  # (K - sigma,) bool, new rollouts that diverged
-    metrics: dict  # name -> (K - sigma, ...) time-averaged metrics of the new rollouts
+    metrics: dict  # name -> (K - sigma, ...) time-averaged metrics of the new rollouts ("final_*": at t_N)
     eval_cost: jax.Array  # () S(tau_0) of the noise-free policy the new rollouts explored
     # around (theta before this update; NaN when evaluate=False)
     eval_metrics: dict  # name -> (...) its time-averaged metrics
@@ -49,6 +49,11 @@ def with_mean_policy(params: CDMPParams, theta: CDMPParams) -> CDMPParams:
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), params, mean)
 
 
+def reduce_metric(name: str, v: jax.Array, axis: int) -> jax.Array:
+    """A per-step metric over a rollout's time `axis`: its mean, or its last value for "final_*"."""
+    return jnp.take(v, -1, axis=axis) if name.startswith("final_") else jnp.mean(v, axis=axis)
+
+
 def tell_batch(learner: CPI2, state: CPI2State, params: CDMPParams, res, evaluate: bool):
     """Tells the K - sigma new rollouts of `res` (plus the noise-free one last, if `evaluate`).
 
@@ -57,11 +62,11 @@ def tell_batch(learner: CPI2, state: CPI2State, params: CDMPParams, res, evaluat
     n_new = learner.n_new
     new = jax.tree.map(lambda a: a[:n_new], res)
     state, info = learner.tell(state, params, new.q, new.ctrl, new.phi)
-    metrics = {k: jnp.mean(v, axis=1) for k, v in new.metrics.items()}
+    metrics = {k: reduce_metric(k, v, 1) for k, v in new.metrics.items()}
     if evaluate:
         ev = jax.tree.map(lambda a: a[n_new], res)
         ev_cost = total_cost(ev)
-        ev_metrics = {k: jnp.mean(v, axis=0) for k, v in ev.metrics.items()}
+        ev_metrics = {k: reduce_metric(k, v, 0) for k, v in ev.metrics.items()}
     else:
         ev_cost, ev_metrics = jnp.asarray(jnp.nan, new.phi.dtype), {}
     return state, UpdateInfo(cpi2=info, diverged=new.diverged, metrics=metrics,
