@@ -14,6 +14,7 @@ import csv
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -244,6 +245,9 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
     jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
     from saphari_jax.learn import make_update, policy_cost
 
+    if cfg.robot == "arm" and cfg.backend == "mjx" and jax.default_backend() == "cpu":
+        print("push: note: MJX runs the 7-DoF arm at about 36-190 physics steps/s on a CPU (README, 'The "
+              "arm'), so this run may take hours; --backend native runs it in about a minute", file=sys.stderr)
     env, basis, cost, learner, states, theta0, w = build(cfg)
     update = make_update(learner, env, basis, cost)
     native_update = None
@@ -254,7 +258,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
         from saphari_jax.native import make_native_eval, make_native_update
 
         native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
-        evalf = make_native_eval(cfg.physics_config(), basis, cost)
+        evalf = make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
     labels = [{"seed": s, "noise_model": cfg.noise_model, "xi_x": cfg.xi_x, "p_factor": cfg.p_factor}
               for s in cfg.seeds]
     t_build = time.perf_counter() - t_start

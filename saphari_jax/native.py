@@ -338,14 +338,15 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
     return f
 
 
-def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None) -> Callable:
+def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None, sim=None) -> Callable:
     """Native counterpart of `jit(vmap(lambda th, cp: learn.policy_cost(env, basis, cost, th, cp, key0, trace=True)))`.
 
     Returns a host-side `evaluate(theta, cost_params) -> (total cost (S,), RolloutResult)`
-    for S noise-free CDMPs `theta` and S cost parameter sets, with traces.
+    for S noise-free CDMPs `theta` and S cost parameter sets, with traces. `sim`: reuse a
+    simulator of the same config (e.g. `make_native_update(...).sim`) instead of building one.
     """
     _n_steps_check("make_native_eval", config, basis)
-    sim = make_simulator(config, nthread)
+    sim = sim if sim is not None else make_simulator(config, nthread)
     dtype = _dtype()
     sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
     result_one = _result_fn(cost, config.dt, config.bound, True, sim.obs_type)
