@@ -27,7 +27,9 @@ ORACLE_TOL = 1e-10
 TOL_F_EST = 0.5  # N, 100 ms moving means of the norms
 TOL_EST_RMS = 0.05  # T_ext estimate vs ground truth, relative to the rms truth (measured 0.8 %)
 # MJX float64 vs MuJoCo C on the same actuator model: identical arithmetic up to summation
-# order before contact; in contact MJX's sphere-box contacts differ from C's (see test_arm).
+# order before contact (measured 4e-14 m); in contact MJX's sphere-box contacts differ from
+# C's (see test_arm): measured 1.7 mm (pusher) and 0.7 mm (box) over 1.2 s, 0.77 N m on
+# 100 ms means of ||T_ext||.
 TOL_FREE = 1e-9  # m, first 0.5 s
 TOL_POS = 3e-3  # m, 1.2 s incl. contact
 TOL_TAU_SMOOTH = 2.0  # N m, 100 ms means of ||T_ext||
