@@ -135,6 +135,12 @@ def _schedule_fn(policy: Policy, n_steps: int, controls: Callable, x0, dtype) ->
     return one
 
 
+def box_centres(m: mujoco.MjModel, states: np.ndarray, n_sub: int) -> np.ndarray:
+    """(B, N, 3) m: the box centre at the end of each control step, from recorded states."""
+    obj = 1 + int(m.jnt_qposadr[m.joint("box").id])  # state columns: time first, then qpos
+    return states[:, n_sub - 1::n_sub, obj:obj + 3].copy()
+
+
 def _check(feedback, asym) -> None:
     if np.any(np.asarray(feedback)):
         raise NativeBackendError(
@@ -204,8 +210,7 @@ class NativePushing:
     def observations(self, states: np.ndarray, sens, sched: "Schedule") -> dict:
         """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
         x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
-        obj = 1 + int(self.model.jnt_qposadr[self.model.joint("box").id])
-        return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": states[:, self.n_sub - 1::self.n_sub, obj:obj + 3].copy()}
+        return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": box_centres(self.model, states, self.n_sub)}
 
     def trajectories(self, states: np.ndarray, sched_x_d, sched_k, sched_kv):
         """Per control step x (B, N+1, 3), xd (B, N+1, 3) and f_ext (B, N, 3) (float64 NumPy)."""
@@ -328,10 +333,7 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
 
     def f(policy_params, cost_params, keys) -> RolloutResult:
         s = sched_b(policy_params, keys)
-        if check:
-            _check(s.feedback, s.asym)
-        elif np.any(np.asarray(s.asym) > ASYM_TOL):
-            _check(False, s.asym)
+        _check(s.feedback if check else False, s.asym)
         return res_b(cost_params, _observe(sim, s, s.kappa_v.shape[:-1], dtype), s)
 
     f.sim = sim
@@ -364,8 +366,7 @@ def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = 
 
     def evaluate(theta: CDMPParams, cost_params):
         sched = schedules(theta)
-        if np.any(np.asarray(sched.asym) > ASYM_TOL):
-            _check(False, sched.asym)
+        _check(False, sched.asym)
         return results(cost_params, _observe(sim, sched, sched.kappa_v.shape[:-1], dtype), sched)
 
     evaluate.sim = sim
@@ -407,8 +408,7 @@ def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate
 
     def update(state: CPI2State, cost_params, key):
         params, state1, sched = ask(state, key)
-        if np.any(np.asarray(sched.asym) > ASYM_TOL):
-            _check(False, sched.asym)
+        _check(False, sched.asym)
         obs = _observe(sim, sched, sched.kappa_v.shape[:-1], dtype)  # lead (S, n_roll) or (n_roll,)
         return tell(state1, params, cost_params, obs, sched)
 

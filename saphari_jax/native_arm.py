@@ -29,6 +29,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from saphari_jax.envs import arm
+from saphari_jax.native import box_centres
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
 
@@ -123,6 +124,4 @@ class NativeArm:
         tau = model_tau[..., dadr] - act
         jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-9 * np.eye(6)
         f = np.linalg.solve(jjt, (jac @ tau[..., None]))[..., :3, 0]  # least-squares wrench, force part
-        obj = 1 + int(m.jnt_qposadr[m.joint("box").id])
-        return {"x": x, "xd": xd, "f_ext": f, "tau_ext": tau,
-                "x_obj": states[:, n_sub - 1::n_sub, obj:obj + 3].copy()}
+        return {"x": x, "xd": xd, "f_ext": f, "tau_ext": tau, "x_obj": box_centres(m, states, n_sub)}

@@ -575,12 +575,15 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             tau_ext_true=state.tau_ext_true,
         )
 
-    def contact_wrench(d):
-        """(tau_c (7,) contact torques on the arm, (6,) least-squares wrench) of the last step."""
+    def contact_wrench(d, jac=None):
+        """(tau_c (7,) contact torques on the arm, (6,) least-squares wrench) of the last step.
+
+        jac: the (6, 7) Jacobian at d's kinematics, if the caller has it already.
+        """
         impl = d._impl
         lim = (impl.efc_type == limit_type).astype(dtype)
         tau_c = (d.qfrc_constraint - impl.efc_J.T @ (impl.efc_force * lim))[dadr]
-        jac = jacobian(d)
+        jac = jacobian(d) if jac is None else jac
         return tau_c, jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6, dtype=dtype), jac @ tau_c)
 
     def run_substeps(substep, carry):
@@ -631,7 +634,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
             d = mjx_forward.fwd_actuation(mx, d)  # step2
             d = mjx_forward.fwd_acceleration(mx, d)
             d = mjx_solver.solve(mx, d)
-            tau_c, wrench = contact_wrench(d)  # contact torques on the arm
+            tau_c, wrench = contact_wrench(d, jac)  # contact torques on the arm (same kinematics)
             d = mjx.euler(mx, d)
             return (d, f_sum + wrench[:3], task_sum + tau_task, true_sum + tau_c), None
 
