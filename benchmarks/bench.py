@@ -41,6 +41,11 @@ VARIANTS = {  # solver presets (PushingConfig overrides) measured side by side
     "iter1_pyramidal": {"iterations": 1, "ls_iterations": 4, "cone": "pyramidal"},
     "fast_pyramidal_ls2": {"iterations": 2, "ls_iterations": 2, "cone": "pyramidal"},
     "cg_pyramidal": {"solver": "cg", "iterations": 4, "ls_iterations": 4, "cone": "pyramidal"},
+    # the upright box (PushingConfig.box_joint): one foot contact with the table instead of four
+    "upright": {"box_joint": "upright"},
+    "upright_fast": {"box_joint": "upright", "iterations": 2, "ls_iterations": 4},
+    "upright_fast_pyramidal_ls2": {"box_joint": "upright", "iterations": 2, "ls_iterations": 2, "cone": "pyramidal"},
+    "upright_iter1": {"box_joint": "upright", "iterations": 1, "ls_iterations": 4},
 }
 
 
@@ -257,11 +262,12 @@ def _native_nominal(pcfg, basis, theta):
     return sim, s, states, forces
 
 
-def _box_pose(qpos_box, qpos0_box):
-    """Travel (m), x2 (m) and yaw (deg) of the box from free-joint qpos (7,)."""
-    w, x, y, z = qpos_box[3:7]
-    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-    return float(np.linalg.norm(qpos_box[:2] - qpos0_box[:2])), float(qpos_box[1]), float(yaw)
+def _box_pose(m, qpos, c0):
+    """Travel from c0 (m), x2 (m) and yaw (deg) of the box from one qpos (either box joint)."""
+    from saphari_jax.envs import pushing
+
+    c, yaw = pushing.box_pose(m, np.asarray(qpos, np.float64))
+    return float(np.linalg.norm(c[:2] - c0[:2])), float(c[1]), float(np.degrees(yaw))
 
 
 # --------------------------------------------------------------------------- parts
@@ -561,8 +567,10 @@ def bench_accuracy(rec, precision, variants):
     for name in ["default"] + [v for v in variants if v != "default"]:
         pcfg = dataclasses.replace(cfg.physics_config(), **VARIANTS[name])
         sim, _, states, _ = _native_nominal(pcfg, basis, theta)
-        q0 = sim.state0[1:8]
-        travel, x2, yaw = _box_pose(states[-1, 1:8], q0)
+        nq = sim.model.nq
+        if ref is None:
+            c0 = pushing.box_pose(sim.model, sim.state0[1:1 + nq])[0]  # the free box's start
+        travel, x2, yaw = _box_pose(sim.model, states[-1, 1:1 + nq], c0)
         ref = travel if ref is None else ref
         rec.add(kind="accuracy", backend="MuJoCo C float64", variant=name, box_travel_m=travel, box_x2_m=x2,
                 box_yaw_deg=yaw, travel_err_mm=abs(travel - ref) * 1e3,
@@ -585,7 +593,7 @@ def bench_accuracy(rec, precision, variants):
             return st.data.qpos, obs.x
 
         qpos, x = jax.device_get(run(params))
-        travel, x2, yaw = _box_pose(np.asarray(qpos[:7], np.float64), q0)
+        travel, x2, yaw = _box_pose(sim.model, qpos, c0)
         rec.add(kind="accuracy", backend=f"MJX {precision}", variant=name, box_travel_m=travel, box_x2_m=x2,
                 box_yaw_deg=yaw, travel_err_mm=abs(travel - ref) * 1e3, pusher_x2_m=float(x[1]))
 

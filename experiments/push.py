@@ -150,6 +150,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="mjx (default, any device) or native (MuJoCo C on CPU threads, faster on a laptop)")
     p.add_argument("--w-obj", type=float, help="weight (per m) of the final box distance from its goal; "
                    "0 = the seed's cost (default), which never mentions the box")
+    p.add_argument("--box-joint", choices=["free", "upright"],
+                   help="the pusher's box: free (the seed's scene, default) or upright (no tipping, one "
+                        "foot contact: ~2x faster physics; README, 'Upright box')")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
@@ -172,6 +175,8 @@ def config_from_args(args) -> PushConfig:
         d["backend"] = args.backend
     if getattr(args, "w_obj", None) is not None:
         d["w_obj"] = args.w_obj
+    if getattr(args, "box_joint", None):
+        d["physics"] = {**d.get("physics", {}), "box_joint": args.box_joint}
     return PushConfig.from_dict(d).validate()
 
 
@@ -226,7 +231,11 @@ def build(cfg: PushConfig):
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = config_from_args(args)
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, OSError) as e:  # bad values, bad JSON, a missing config file
+        print(f"saphari-jax push: error: {e}", file=sys.stderr)
+        return 2
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0

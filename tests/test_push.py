@@ -37,6 +37,16 @@ def test_config_errors_name_the_field():
         push.PushConfig.from_dict({"seeds": []}).validate()
 
 
+def test_cli_config_errors_are_one_line(capsys):
+    from saphari_jax import cli
+
+    assert cli.main(["push", "--robot", "arm", "--box-joint", "upright", "--print-config"]) == 2
+    err = capsys.readouterr().err
+    assert "push: error:" in err and "box_joint" in err and "Traceback" not in err
+    assert cli.main(["push", "--box-joint", "upright", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["physics"] == {"box_joint": "upright"}
+
+
 def test_results_folder_guard(tmp_path):
     cfg = push.PushConfig.from_dict(TINY).validate().to_dict()
     other = dict(cfg, xi_x=0.5)

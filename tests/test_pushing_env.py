@@ -204,6 +204,7 @@ def test_precision_mismatch_is_an_error(x64):
         ("cone", "square"),
         ("precision", "float16"),
         ("bound", -1.0),
+        ("box_joint", "planar"),
     ],
 )
 def test_config_validation_names_the_field(field, value):

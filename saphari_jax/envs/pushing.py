@@ -42,6 +42,7 @@ ASSET = "pushing.xml"
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _PRECISIONS = ("float32", "float64")
+_BOX_JOINTS = ("free", "upright")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,7 @@ class PushingConfig:
     cone: str = "elliptic"  # "elliptic" or "pyramidal" friction cone
     precision: str = "float64"  # "float32" or "float64" (the caller must enable x64)
     bound: float = 5.0  # m, |x| beyond this counts as diverged, (0, 100]
+    box_joint: str = "free"  # "free" (6-dof box on the table) or "upright" (no tipping, see `mj_model`)
 
     @property
     def n_steps(self) -> int:
@@ -98,6 +100,7 @@ class PushingConfig:
         check("cone", self.cone in _CONES, sorted(_CONES))
         check("precision", self.precision in _PRECISIONS, list(_PRECISIONS))
         num("bound", 0, 100)
+        check("box_joint", self.box_joint in _BOX_JOINTS, list(_BOX_JOINTS))
         return self
 
 
@@ -119,7 +122,17 @@ def enable_precision(config: PushingConfig) -> None:
 
 
 def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = None) -> mujoco.MjModel:
-    """Loads the scene and applies `config` (masses, friction, timestep, solver).
+    """Loads the scene and applies `config` (masses, friction, timestep, solver, box joint).
+
+    With `config.box_joint == "upright"` the box cannot tip: its free joint becomes three
+    world-aligned slides and a yaw hinge ("box_x1", "box_x2", "box_x3", "box_yaw"), and it
+    stands on the table through one contact, a small "box_foot" sphere at the centre of its
+    bottom face, with torsional friction (condim 4) of mu * a / sqrt(2), the spin torque per
+    newton of normal load of the free box's four corner contacts. The friction cone keeps its
+    coupling of normal load and of sliding and spinning; what is lost is tipping and the
+    pressure shifting towards the leading edge. It replaces the four box-table contacts and
+    the plane-box collision, the costliest part of the scene on a GPU (README, "Upright
+    box"); the "free" default is the seed's scene.
 
     Args:
       config: the task config.
@@ -129,7 +142,10 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     path = Path(path) if path is not None else asset_path()
     if not path.is_file():
         raise FileNotFoundError(f"pushing scene asset not found: {path}")
-    m = mujoco.MjModel.from_xml_path(str(path))
+    spec = mujoco.MjSpec.from_file(str(path))
+    if config.box_joint == "upright":
+        _upright_box(spec)
+    m = spec.compile()
     box, pusher = m.body("box").id, m.body("pusher").id
     side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m, box edge lengths
     m.body_mass[box] = config.box_mass
@@ -138,6 +154,10 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     # MuJoCo takes the larger of two geoms' frictions: give all three the same value.
     for g in ("box", "table", "pusher", "pusher_b"):
         m.geom_friction[m.geom(g).id, 0] = config.box_friction
+    if config.box_joint == "upright":
+        m.body_ipos[box] = 0.0  # the massless foot must not move the box's centre of mass
+        foot = m.geom("box_foot").id
+        m.geom_friction[foot, :2] = config.box_friction * np.array([1.0, side[0] / np.sqrt(2.0)])
     m.opt.timestep = config.timestep
     m.opt.solver = _SOLVERS[config.solver]
     m.opt.iterations = config.iterations
@@ -145,6 +165,51 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     m.opt.tolerance = config.tolerance
     m.opt.cone = _CONES[config.cone]
     return m
+
+
+FOOT_RADIUS = 0.005  # m, the upright box's foot sphere
+
+
+def _upright_box(spec: mujoco.MjSpec) -> None:
+    """Edits the scene for `box_joint="upright"` (see `mj_model`)."""
+    body = spec.body("box")
+    spec.delete(spec.joint("box"))
+    slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
+    for name, typ, axis in (("box_x1", slide, [1, 0, 0]), ("box_x2", slide, [0, 1, 0]),
+                            ("box_x3", slide, [0, 0, 1]), ("box_yaw", hinge, [0, 0, 1])):
+        body.add_joint(name=name, type=typ, axis=axis)
+    box = spec.geom("box")
+    half = float(box.size[2])
+    box.contype, box.conaffinity = 0, 2  # the pusher (contype 2) only, not the table
+    body.add_geom(name="box_foot", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[FOOT_RADIUS, 0, 0],
+                  pos=[0.0, 0.0, -half + FOOT_RADIUS], mass=0.0, contype=1, conaffinity=0, condim=4,
+                  solref=box.solref, solimp=box.solimp, rgba=[0.2, 0.4, 0.8, 1.0])
+
+
+def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(idx, scale, offset), each (3,): the box centre is offset + scale * qpos[idx] (m).
+
+    Works for the free box (qpos[adr:adr + 3]) and the upright one (its body position plus
+    its three slides).
+    """
+    names = {m.joint(j).name for j in range(m.njnt)}
+    if "box_x1" in names:
+        idx = [int(m.jnt_qposadr[m.joint(f"box_x{i}").id]) for i in (1, 2, 3)]
+        return np.array(idx), np.ones(3), np.array(m.body_pos[m.body("box").id], np.float64)
+    a = int(m.jnt_qposadr[m.joint("box").id])
+    return np.arange(a, a + 3), np.ones(3), np.zeros(3)
+
+
+def box_pose(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, float]:
+    """Box centre (3,) m and yaw (rad) from one qpos, for either box joint."""
+    idx, scale, offset = box_centre_map(m)
+    centre = offset + scale * np.asarray(qpos)[idx]
+    names = {m.joint(j).name for j in range(m.njnt)}
+    if "box_yaw" in names:
+        return centre, float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
+    a = int(m.jnt_qposadr[m.joint("box").id])
+    w, x, y, z = np.asarray(qpos)[a + 3:a + 7]
+    return centre, float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 def pusher_indices(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +245,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps
     qadr, dadr = jnp.asarray(qadr), jnp.asarray(dadr)
-    obj = int(m.jnt_qposadr[m.joint("box").id])  # box centre: qpos[obj:obj + 3]
+    b_idx, b_scale, b_off = (jnp.asarray(a) for a in box_centre_map(m))  # box centre from qpos
 
     def reset(key: jax.Array) -> PushState:
         del key  # deterministic start
@@ -193,7 +258,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
             xd=d.qvel[dadr],
             xdd=jnp.zeros(3, dtype),
             f_ext=state.f_ext,
-            x_obj=d.qpos[obj:obj + 3],
+            x_obj=b_off.astype(dtype) + b_scale.astype(dtype) * d.qpos[b_idx],
         )
 
     def step(state: PushState, action: Action) -> PushState:
