@@ -137,8 +137,8 @@ def _schedule_fn(policy: Policy, n_steps: int, controls: Callable, x0, dtype) ->
 
 def box_centres(m: mujoco.MjModel, states: np.ndarray, n_sub: int) -> np.ndarray:
     """(B, N, 3) m: the box centre at the end of each control step, from recorded states."""
-    idx, scale, offset = pushing.box_centre_map(m)
-    return offset + scale * states[:, n_sub - 1::n_sub, 1 + idx]  # state columns: time, then qpos
+    idx, offset = pushing.box_centre_map(m)
+    return offset + states[:, n_sub - 1::n_sub, 1 + idx]  # state columns: time, then qpos
 
 
 def _check(feedback, asym) -> None:

@@ -186,30 +186,27 @@ def _upright_box(spec: mujoco.MjSpec) -> None:
                   solref=box.solref, solimp=box.solimp, rgba=[0.2, 0.4, 0.8, 1.0])
 
 
-def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(idx, scale, offset), each (3,): the box centre is offset + scale * qpos[idx] (m).
+def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(idx, offset), each (3,): the box centre is offset + qpos[idx] (m), for either box joint.
 
-    Works for the free box (qpos[adr:adr + 3]) and the upright one (its body position plus
-    its three slides).
+    The free joint's qpos holds the centre itself; the upright box's three slides hold its
+    displacement from the body position.
     """
-    names = {m.joint(j).name for j in range(m.njnt)}
-    if "box_x1" in names:
+    if any(m.joint(j).name == "box_x1" for j in range(m.njnt)):
         idx = [int(m.jnt_qposadr[m.joint(f"box_x{i}").id]) for i in (1, 2, 3)]
-        return np.array(idx), np.ones(3), np.array(m.body_pos[m.body("box").id], np.float64)
+        return np.array(idx), np.array(m.body_pos[m.body("box").id], np.float64)
     a = int(m.jnt_qposadr[m.joint("box").id])
-    return np.arange(a, a + 3), np.ones(3), np.zeros(3)
+    return np.arange(a, a + 3), np.zeros(3)
 
 
 def box_pose(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, float]:
     """Box centre (3,) m and yaw (rad) from one qpos, for either box joint."""
-    idx, scale, offset = box_centre_map(m)
-    centre = offset + scale * np.asarray(qpos)[idx]
-    names = {m.joint(j).name for j in range(m.njnt)}
-    if "box_yaw" in names:
-        return centre, float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
-    a = int(m.jnt_qposadr[m.joint("box").id])
-    w, x, y, z = np.asarray(qpos)[a + 3:a + 7]
-    return centre, float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    qpos = np.asarray(qpos)
+    idx, offset = box_centre_map(m)
+    if offset.any():  # upright: the yaw hinge
+        return offset + qpos[idx], float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
+    w, x, y, z = qpos[idx[0] + 3:idx[0] + 7]  # free joint: the quaternion follows the centre
+    return qpos[idx], float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 def pusher_indices(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +242,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps
     qadr, dadr = jnp.asarray(qadr), jnp.asarray(dadr)
-    b_idx, b_scale, b_off = (jnp.asarray(a) for a in box_centre_map(m))  # box centre from qpos
+    b_idx, b_off = (jnp.asarray(a) for a in box_centre_map(m))  # box centre from qpos
 
     def reset(key: jax.Array) -> PushState:
         del key  # deterministic start
@@ -258,7 +255,7 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
             xd=d.qvel[dadr],
             xdd=jnp.zeros(3, dtype),
             f_ext=state.f_ext,
-            x_obj=b_off.astype(dtype) + b_scale.astype(dtype) * d.qpos[b_idx],
+            x_obj=b_off.astype(dtype) + d.qpos[b_idx],
         )
 
     def step(state: PushState, action: Action) -> PushState:
