@@ -67,7 +67,10 @@ def synthetic_demos(
         white = tremor_std * jax.random.normal(k3, (t.shape[0], m))
         kernel = jnp.exp(-0.5 * (jnp.arange(-25, 26) / 8.0) ** 2)
         kernel = kernel / jnp.sqrt(jnp.sum(kernel**2))
-        tremor = jax.vmap(lambda w: jnp.convolve(w, kernel, mode="same"), in_axes=1, out_axes=1)(white)
+        # "full" then the centred N samples: the same as mode="same" for N >= 51, and still N
+        # samples for shorter demonstrations (mode="same" would return max(N, 51))
+        n = t.shape[0]
+        tremor = jax.vmap(lambda w: jnp.convolve(w, kernel, mode="full")[25:25 + n], in_axes=1, out_axes=1)(white)
         del k4
         return path + lateral + bell[:, None] * tremor
 

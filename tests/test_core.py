@@ -80,6 +80,15 @@ def test_fit_single_demo_and_variability():
         fit_cdmp(demo[:, :500], b)
 
 
+def test_short_demos_keep_their_length():
+    """Shorter than the 51-sample tremor kernel (0.3 s at 100 Hz) used to fail to broadcast."""
+    x0, xg = jnp.zeros(3), jnp.array([0.0, 0.1, 0.0])
+    for n in (5, 30, 51, 80):
+        t = jnp.arange(n) * 0.01
+        d = synthetic_demos(jax.random.key(0), t, x0, xg, n_demos=2, t_start=0.0, t_move=n * 0.01)
+        assert d.shape == (2, n, 3) and bool(jnp.all(jnp.isfinite(d)))
+
+
 @pytest.mark.parametrize("model", NOISE_MODELS)
 def test_noise_models(model):
     theta_p = jnp.tile(400.0 * jnp.eye(3), (10, 1, 1))
