@@ -58,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--native-batches", type=int, nargs="+", default=[1, 2, 8, 32],
                    help="native (mujoco.rollout) batch sizes")
     p.add_argument("--variants", nargs="+", default=None, choices=sorted(VARIANTS),
-                   help="solver presets for (a)/(b) (default: default fast)")
+                   help="solver presets for (a)/(b) (default: default fast, plus upright_fast_pyramidal_ls2 on GPU)")
     p.add_argument("--duration", type=float, default=None, help="s simulated per timed (a)/(b) call")
     p.add_argument("--learners", type=int, nargs="+", default=None, help="S learners for (c)")
     p.add_argument("--update-duration", type=float, default=10.0, help="s simulated per rollout in (c)")
@@ -610,7 +610,7 @@ def main(args: argparse.Namespace) -> int:
     precision = args.precision or ("float32" if gpu else "float64")
     jax.config.update("jax_enable_x64", precision == "float64")
     batches = args.batches or ([4096, 32768, 131072] if gpu else [1, 16, 64])
-    variants = args.variants or ["default", "fast"]
+    variants = args.variants or (["default", "fast", "upright_fast_pyramidal_ls2"] if gpu else ["default", "fast"])
     duration = args.duration or (2.0 if gpu else 1.0)
     learners = args.learners or ([1024] if gpu else [5])
     ks = args.scaling_k or ([4096, 16384] if gpu else [4, 16])
