@@ -152,7 +152,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "0 = the seed's cost (default), which never mentions the box")
     p.add_argument("--box-joint", choices=["free", "upright"],
                    help="the pusher's box: free (the seed's scene, default) or upright (no tipping, one "
-                        "foot contact: ~2x faster physics; README, 'Upright box')")
+                        "foot contact: ~1.5x faster physics; README, 'Upright box')")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")

@@ -132,7 +132,8 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     coupling of normal load and of sliding and spinning; what is lost is tipping and the
     pressure shifting towards the leading edge. It replaces the four box-table contacts and
     the plane-box collision, the costliest part of the scene on a GPU (README, "Upright
-    box"); the "free" default is the seed's scene.
+    box"); the "free" default is the seed's scene. The box starts at the free box's resting
+    height BOX_Z and settles 0.07-0.4 mm lower on its one contact within 0.1 s.
 
     Args:
       config: the task config.
@@ -154,10 +155,9 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     # MuJoCo takes the larger of two geoms' frictions: give all three the same value.
     for g in ("box", "table", "pusher", "pusher_b"):
         m.geom_friction[m.geom(g).id, 0] = config.box_friction
-    if config.box_joint == "upright":
-        m.body_ipos[box] = 0.0  # the massless foot must not move the box's centre of mass
-        foot = m.geom("box_foot").id
-        m.geom_friction[foot, :2] = config.box_friction * np.array([1.0, side[0] / np.sqrt(2.0)])
+    if config.box_joint == "upright":  # torsional friction on both sides (MuJoCo takes the larger)
+        for g in ("box_foot", "table"):
+            m.geom_friction[m.geom(g).id, :2] = config.box_friction * np.array([1.0, side[0] / np.sqrt(2.0)])
     m.opt.timestep = config.timestep
     m.opt.solver = _SOLVERS[config.solver]
     m.opt.iterations = config.iterations
@@ -186,13 +186,21 @@ def _upright_box(spec: mujoco.MjSpec) -> None:
                   solref=box.solref, solimp=box.solimp, rgba=[0.2, 0.4, 0.8, 1.0])
 
 
+def _is_upright(m: mujoco.MjModel) -> bool:
+    try:
+        m.joint("box_yaw")
+    except KeyError:
+        return False
+    return True
+
+
 def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
     """(idx, offset), each (3,): the box centre is offset + qpos[idx] (m), for either box joint.
 
     The free joint's qpos holds the centre itself; the upright box's three slides hold its
     displacement from the body position.
     """
-    if any(m.joint(j).name == "box_x1" for j in range(m.njnt)):
+    if _is_upright(m):
         idx = [int(m.jnt_qposadr[m.joint(f"box_x{i}").id]) for i in (1, 2, 3)]
         return np.array(idx), np.array(m.body_pos[m.body("box").id], np.float64)
     a = int(m.jnt_qposadr[m.joint("box").id])
@@ -200,10 +208,10 @@ def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def box_pose(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, float]:
-    """Box centre (3,) m and yaw (rad) from one qpos, for either box joint."""
+    """Box centre (3,) m and yaw (rad) from one qpos (nq,), for either box joint."""
     qpos = np.asarray(qpos)
     idx, offset = box_centre_map(m)
-    if offset.any():  # upright: the yaw hinge
+    if _is_upright(m):
         return offset + qpos[idx], float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
     w, x, y, z = qpos[idx[0] + 3:idx[0] + 7]  # free joint: the quaternion follows the centre
     return qpos[idx], float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
