@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from experiments import runner
+from experiments import report, runner
 
 
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
@@ -43,7 +43,7 @@ class PushConfig:
     basis_variance: float = 0.3  # s^2, Sigma^T
     kappa_init: float = 400.0  # N/m, initial stiffness (single demonstration)
     kappa_v: float = 40.0  # N s/m, damping
-    demo_t_start: float = 0.5  # s, demonstration starts moving
+    demo_t_start: float = 0.5  # s, planned start of the movement: the demonstration starts and eq. (24)'s window opens
     demo_t_move: float = 4.5  # s, demonstration reach duration (about 0.1 m/s over 0.44 m)
     w_acc: float = 1e3
     w_gain: float = 5.0
@@ -55,6 +55,9 @@ class PushConfig:
     # the seed's cost (0), which lets some seeds learn to skirt the box (README)
     w_obj: float = 0.0
     v_target: float = 0.1  # m/s in x2
+    # eq. (24): "window" (v_target during the planned movement, costs.planned_window) or
+    # "short_of_goal" (v_target while the end-effector is short of the goal)
+    target: str = "window"
     robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
     # "mjx" (any device) or "native" (MuJoCo C across CPU threads; with robot "arm" it runs
     # the arm's "actuators" controller, which physics_config() then selects by default)
@@ -101,6 +104,8 @@ class PushConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 bad(name, "a finite number >= 0")
+        if self.target not in ("window", "short_of_goal"):
+            bad("target", ["window", "short_of_goal"])
         if self.noise_model not in ("psd", "sym_proj"):
             bad("noise_model", ["psd", "sym_proj"])
         if not (isinstance(self.n_basis, int) and self.n_basis >= 3):
@@ -155,6 +160,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "foot contact: ~1.5x faster physics; README, 'Upright box')")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness for each random seed")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
 
 
@@ -180,16 +186,34 @@ def config_from_args(args) -> PushConfig:
     return PushConfig.from_dict(d).validate()
 
 
+def start_goal(cfg: PushConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(x_start, x_goal), each (3,) m, of the configured robot."""
+    mod, pcfg = cfg.env_module(), cfg.physics_config()
+    return (np.asarray(getattr(pcfg, "x_start", mod.X_START), float),
+            np.asarray(getattr(pcfg, "x_goal", mod.X_GOAL), float))
+
+
+def target_window(cfg: PushConfig) -> tuple[float, float]:
+    """s, eq. (24)'s planned movement [t_on, t_off] (`costs.planned_window`)."""
+    from saphari_jax.costs import planned_window
+
+    x0, xg = start_goal(cfg)
+    return planned_window(x0, xg, (0.0, cfg.v_target, 0.0), cfg.demo_t_start)
+
+
 def make_weights(cfg: PushConfig, dtype):
     """The cost weights of `cfg` (`costs.PushingWeights`), box goal from the env's geometry."""
     from saphari_jax.costs import pushing_weights
 
-    mod, pcfg = cfg.env_module(), cfg.physics_config()
-    xg = np.asarray(getattr(pcfg, "x_goal", mod.X_GOAL), float)
-    x_obj_goal = xg + np.array([0.0, mod.BOX_AHEAD, 0.0])  # the pusher faces +x2
-    x_obj_goal[2] = mod.BOX_Z
+    from saphari_jax.envs.scene import channel_direction
+
+    pcfg = cfg.physics_config()
+    x0, xg = start_goal(cfg)
+    x_obj_goal = xg + pcfg.box_ahead * channel_direction(x0, xg)  # pushed along the start-goal line
+    x_obj_goal[2] = pcfg.box_z
     return pushing_weights(xg, (0.0, cfg.v_target, 0.0), cfg.w_acc, cfg.w_gain, cfg.w_ext, cfg.w_vel,
-                           cfg.w_move, cfg.w_goal, dtype=dtype, w_obj=cfg.w_obj, x_obj_goal=x_obj_goal)
+                           cfg.w_move, cfg.w_goal, dtype=dtype, w_obj=cfg.w_obj, x_obj_goal=x_obj_goal,
+                           t_window=target_window(cfg), target=cfg.target)
 
 
 def build(cfg: PushConfig):
@@ -239,10 +263,10 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
-    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed)
 
 
-def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) -> int:
+def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False) -> int:
     """Runs the reproduction and writes every output into `out`."""
     cfg.validate()
     resume_from = runner.prepare_folder(out, cfg.to_dict(), resume)  # before any compile
@@ -287,35 +311,18 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True) 
     write_outputs(out, cfg, basis, rows, jax.device_get(c_init), jax.device_get(res_init),
                   jax.device_get(c_final), jax.device_get(res_final),
                   {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval,
-                   **timing, "total_s": time.perf_counter() - t_start})
+                   **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed)
     return 0
 
 
-def _summary(res, c, cfg):
-    """Per-seed scalars of noise-free rollouts (host arrays with a leading S axis)."""
-    return {
-        "cost": np.asarray(c).tolist(),
-        "vel_err": np.mean(res.metrics["vel_err"], axis=1).tolist(),
-        "f_ext_mean": np.mean(res.metrics["f_ext"], axis=1).tolist(),
-        "f_ext_max": np.max(res.metrics["f_ext"], axis=1).tolist(),
-        "k_eig_mean": np.mean(res.metrics["k_eig"], axis=1).tolist(),
-        "diverged": np.asarray(res.diverged).tolist(),
-        **({"tau_ext_mean": np.mean(res.metrics["tau_ext"], axis=1).tolist()}
-           if "tau_ext" in res.metrics else {}),
-        "final_x": np.asarray(res.trace.obs.x[:, -1]).tolist(),
-        # the seed's cost has no term for the box: report where it went (first to last step)
-        "box_travel": np.linalg.norm(np.asarray(res.trace.obs.x_obj[:, -1] - res.trace.obs.x_obj[:, 0]),
-                                     axis=-1).tolist(),
-        "final_box": np.asarray(res.trace.obs.x_obj[:, -1]).tolist(),
-    }
-
-
-def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
-    # Figure objects, not pyplot: no global backend switch (notebooks keep inline plots)
-    from matplotlib.figure import Figure
-
+def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool = False):
+    """metrics.json (phases, claims), updates.csv, traces.csv, claims.md and the figures."""
     s = len(cfg.seeds)
-    init, final = _summary(r0, c0, cfg), _summary(r1, c1, cfg)
+    window = target_window(cfg)
+    init = report.rollout_summary(r0, window, cfg.v_target)
+    final = report.rollout_summary(r1, window, cfg.v_target, x_obj_ref=init["final_box"])
+    init["box_vs_demo"] = [0.0] * s
+    init["cost"], final["cost"] = np.asarray(c0).tolist(), np.asarray(c1).tolist()
     # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts
     n_tells = cfg.n_tells
     curve = np.full((s, n_tells + 1), np.nan)
@@ -326,25 +333,30 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
         rolls[r["tell"] - 1] = r["rollouts"]
     curve[:, -1], rolls[-1] = c1, cfg.total_rollouts
     ratio = np.asarray(c0) / np.asarray(c1)
-    # the seed's cost has no box term: flag learned policies that stopped pushing the box
+    # flag learned policies that stopped pushing the box (bypass detector)
     skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
+    claims = report.claims(init, final, c0, c1)
     metrics = {
         "config": cfg.to_dict(),
+        "target_window_s": list(window),
         "initial": init,
         "final": final,
         "cost_ratio_initial_over_final": ratio.tolist(),
         "cost_ratio_mean": float(np.mean(ratio)),
         "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
-        "seeds_no_longer_pushing_the_box": skipped,
+        "random_seeds_no_longer_pushing_the_box": skipped,
+        "claims": claims,
         "timing_s": timing,
     }
     with open(os.path.join(out, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=1)
+    with open(os.path.join(out, "claims.md"), "w") as f:
+        f.write(report.claims_markdown(claims))
     with open(os.path.join(out, "updates.csv"), "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         wr.writeheader()
         wr.writerows(rows)
-    t = np.asarray(basis.t) + float(basis.t[1] - basis.t[0])
+    t = np.asarray(r0.trace.obs.t[0])
     with open(os.path.join(out, "traces.csv"), "w", newline="") as f:
         wr = csv.writer(f)
         head = ["t"]
@@ -358,49 +370,20 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing):
                 cols += list(np.asarray(res.metrics["k_eig"][i]).T)
             for row in np.stack(cols, axis=1):
                 wr.writerow([seed] + [f"{v:.6g}" for v in row])
+    report.learning_curve_figure(out, rolls, curve, list(cfg.seeds))
+    report.trace_figures(out, t, r0, r1, list(cfg.seeds), cfg.total_rollouts, cfg.v_target, window, per_seed)
 
-    fig = Figure(figsize=(6, 4))
-    ax = fig.subplots()
-    mean, std = np.nanmean(curve, axis=0), np.nanstd(curve, axis=0)
-    for i in range(s):
-        ax.plot(rolls, curve[i], color="0.7", lw=0.8)
-    ax.plot(rolls, mean, "o-", color="C3", label=f"mean over {s} seeds")
-    ax.fill_between(rolls, mean - std, mean + std, color="C3", alpha=0.2, label="± 1 std")
-    ax.set(xlabel="rollouts", ylabel="cost of the noise-free policy", yscale="log",
-           title="C-PI² on pushing: learning curve")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "learning_curve.png"), dpi=110)
-
-    plots = [
-        ("velocity.png", lambda r, i: r.trace.obs.xd[i, :, 1], "x2 velocity [m/s]", "Fig. 3: end-effector velocity"),
-        ("ext_force.png", lambda r, i: np.linalg.norm(r.trace.obs.f_ext[i], axis=-1), "|f_ext| [N]",
-         "Fig. 4: external force"),
-    ]
-    if "tau_ext" in r0.metrics:  # the arm: the estimated external joint torques of eq. (22)
-        plots.append(("ext_torque.png", lambda r, i: r.metrics["tau_ext"][i], "|T_ext| [N m]",
-                      "Fig. 4: estimated external joint torques"))
-    for name, fn, ylabel, title in plots:
-        fig = Figure(figsize=(7, 3.5))
-        ax = fig.subplots()
-        ax.plot(t, fn(r0, 0), color="C0", lw=1, label="initial (demonstration)")
-        ax.plot(t, fn(r1, 0), color="C3", lw=1, label=f"after C-PI² ({cfg.total_rollouts} rollouts)")
-        if name == "velocity.png":
-            ax.axhline(cfg.v_target, color="C2", ls="--", label=f"target {cfg.v_target} m/s")
-        ax.set(xlabel="t [s]", ylabel=ylabel, title=f"{title} (seed {cfg.seeds[0]})")
-        ax.legend(loc="upper right")
-        fig.tight_layout()
-        fig.savefig(os.path.join(out, name), dpi=110)
-
+    m = lambda d, k: float(np.mean(d[k]))  # noqa: E731
     print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
-          f"{s} seeds); velocity error {np.mean(init['vel_err']):.4f} -> {np.mean(final['vel_err']):.4f} m/s; "
-          f"mean |f_ext| {np.mean(init['f_ext_mean']):.2f} -> {np.mean(final['f_ext_mean']):.2f} N; "
-          f"box travel {np.mean(init['box_travel']):.3f} -> {np.mean(final['box_travel']):.3f} m "
-          f"(learned, per seed: {', '.join(f'{v:.2f}' for v in final['box_travel'])}); "
-          f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). "
-          f"Wrote {out}")
+          f"{s} random seeds); window |v2 - {cfg.v_target}| {m(init, 'window_speed_err'):.4f} -> "
+          f"{m(final, 'window_speed_err'):.4f} m/s, peak v2 {m(init, 'peak_v2'):.3f} -> {m(final, 'peak_v2'):.3f} m/s; "
+          f"mean |f_ext| {m(init, 'whole_f_ext_mean'):.2f} -> {m(final, 'whole_f_ext_mean'):.2f} N "
+          f"(window {m(init, 'window_f_ext_mean'):.2f} -> {m(final, 'window_f_ext_mean'):.2f}, after "
+          f"{m(init, 'after_f_ext_mean'):.2f} -> {m(final, 'after_f_ext_mean'):.2f}); box travel "
+          f"{m(init, 'box_travel'):.3f} -> {m(final, 'box_travel'):.3f} m; "
+          f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). Wrote {out}")
+    print("push: the paper's claims: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {c['measured']}"
+                                                    for c in claims))
     if skipped:
-        print(f"push: note: the learned policies of seed(s) {skipped} moved the box less than half as far as "
-              f"the demonstration did (they lift the pusher over it or slip past): the seed's cost "
-              f"(eqs. 21-24) has no term for the box. w_obj (--w-obj 5e8) adds one; README, 'What the "
-              f"pushing reproduction measured'.")
+        print(f"push: note: the learned policies of random seed(s) {skipped} moved the box less than half as "
+              f"far as the demonstration did (they pass over or beside it); w_obj (--w-obj) adds a box term.")

@@ -1,15 +1,19 @@
 """Costs: PI2's generalised path cost (eq. 15) and the pushing costs (eqs. 21-24).
 
-Choice for eq. (24): the seed asks for a constant 0.1 m/s in x2 "while moving from start
-to end position" over a 10 s window in which that motion takes about 4.4 s. Holding
-0.1 m/s for all 10 s would carry the box a metre past the goal, so the target velocity
-here is (0, 0.1, 0) m/s while the end-effector is short of the goal in x2, and zero once
-it has reached it; the terminal cost (eq. 23) then asks it to rest at the goal.
+Eq. (24) asks for a constant 0.1 m/s in x2 "while moving from start to end position"
+within a 10 s rollout in which that motion takes about 4.4 s. Two readings, both array
+data in `PushingWeights`:
 
-Eqs. (21)-(24) never mention the box: a policy that lifts the pusher over it or slips past
-it reaches the goal at lower cost than one that pushes (measured: 2 of 5 default seeds
-learn that). `w_obj` (0 by default, i.e. the seed's cost) adds w_obj ||x_obj_goal - x_obj||
-at t_N, the box's distance from where a pusher resting at the goal leaves it.
+* "window" (the default): the target is v_target inside the planned movement
+  [t_on, t_off], t_off = t_on + (x_goal - x_start) . e / |v_target| (e the target
+  direction), and zero outside it. The target is a function of time, as the paper's
+  Fig. 3 draws it.
+* "short_of_goal": v_target while the end-effector is short of the goal along e, zero
+  after. This target depends on the state, so it pays a policy for arriving early.
+
+Eqs. (21)-(24) never mention the box. `w_obj` (0 by default, i.e. the paper's cost) adds
+w_obj ||x_obj_goal - x_obj|| at t_N, the box's distance from where a pusher resting at the
+goal leaves it.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from saphari_jax.rollout import Action, Cost, Obs
 
@@ -57,29 +62,54 @@ class PushingWeights(NamedTuple):
     v_target: jax.Array  # (m,) m/s, (0, 0.1, 0), eq. (24)
     x_goal: jax.Array  # (m,) m, x_tN
     r: jax.Array  # (m, m) control weight R of eq. (14); zero: eq. (22) has no such term
-    w_obj: jax.Array  # () per m, on the final box distance from x_obj_goal (not in the seed: 0)
+    w_obj: jax.Array  # () per m, on the final box distance from x_obj_goal (not in the paper: 0)
     x_obj_goal: jax.Array  # (3,) m, box centre with the pusher resting at x_goal
+    t_window: jax.Array  # (2,) s, [t_on, t_off] of the planned movement, eq. (24) "window" reading
+    by_state: jax.Array  # () 1.0: the "short_of_goal" reading of eq. (24), 0.0: "window"
+
+
+TARGETS = ("window", "short_of_goal")
+
+
+def planned_window(x_start, x_goal, v_target, t_on: float) -> tuple[float, float]:
+    """s, [t_on, t_off]: the planned movement at |v_target| along v_target's direction, eq. (24)."""
+    v = np.asarray(v_target, float)
+    speed = float(np.linalg.norm(v))
+    if speed == 0.0:
+        return float(t_on), float(t_on)
+    dist = float(np.dot(np.asarray(x_goal, float) - np.asarray(x_start, float), v / speed))
+    return float(t_on), float(t_on) + max(dist, 0.0) / speed
 
 
 def pushing_weights(x_goal, v_target=(0.0, 0.1, 0.0), w_acc=1e3, w_gain=5.0, w_ext=8e3,
                     w_vel=7e5, w_move=5e4, w_goal=5e5, dtype=None, w_obj=0.0,
-                    x_obj_goal=None) -> PushingWeights:
-    """The seed's weights (Sec. 2.4) as arrays, plus the optional box term (module docstring).
+                    x_obj_goal=None, t_window=(0.0, np.inf), target="window") -> PushingWeights:
+    """The paper's weights (Sec. 2.4) as arrays, plus the optional box term (module docstring).
 
-    x_obj_goal defaults to x_goal (only used when w_obj > 0).
+    x_obj_goal defaults to x_goal (only used when w_obj > 0). t_window: s, the planned
+    movement (`planned_window`); target: "window" or "short_of_goal" (module docstring).
     """
+    if target not in TARGETS:
+        raise ValueError(f"pushing_weights: target={target!r}; allowed: {TARGETS}")
     a = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
     m = len(x_goal)
     x_obj_goal = x_goal if x_obj_goal is None else x_obj_goal
     return PushingWeights(a(w_acc), a(w_gain), a(w_ext), a(w_vel), a(w_move), a(w_goal),
-                          a(v_target), a(x_goal), jnp.zeros((m, m), dtype=dtype), a(w_obj), a(x_obj_goal))
+                          a(v_target), a(x_goal), jnp.zeros((m, m), dtype=dtype), a(w_obj), a(x_obj_goal),
+                          a(t_window), a(1.0 if target == "short_of_goal" else 0.0))
 
 
-def target_velocity(w: PushingWeights, x: jax.Array) -> jax.Array:
-    """v_target while short of the goal along the target direction, 0 after (module docstring)."""
+def in_window(w: PushingWeights, t: jax.Array) -> jax.Array:
+    """() bool: t inside the planned movement [t_on, t_off]."""
+    return (t >= w.t_window[0]) & (t <= w.t_window[1])
+
+
+def target_velocity(w: PushingWeights, x: jax.Array, t: jax.Array) -> jax.Array:
+    """Eq. (24)'s target at (x, t): v_target inside the window or short of the goal, else 0."""
     direction = w.v_target / jnp.maximum(safe_norm(w.v_target), 1e-12)
     short = jnp.dot(w.x_goal - x, direction) > 0.0
-    return jnp.where(short, w.v_target, jnp.zeros_like(w.v_target))
+    active = jnp.where(w.by_state > 0.5, short, in_window(w, t))
+    return jnp.where(active, w.v_target, jnp.zeros_like(w.v_target))
 
 
 EXT_SOURCES = ("auto", "force", "torque")
@@ -93,7 +123,7 @@ def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action, ext_source: s
     force on the end-effector `obs.f_ext` (N; the floating pusher).
     """
     lam = stiffness_eigenvalues(action.k)
-    g = safe_norm(target_velocity(w, obs.x) - obs.xd)  # Eq. (24)
+    g = safe_norm(target_velocity(w, obs.x, obs.t) - obs.xd)  # Eq. (24)
     acc, f_ext = safe_norm(obs.xdd), safe_norm(obs.f_ext)
     tau = getattr(obs, "tau_ext", None)
     if ext_source == "torque" and tau is None:
@@ -102,7 +132,11 @@ def pushing_step_cost(w: PushingWeights, obs: Obs, action: Action, ext_source: s
     ext = safe_norm(tau) if use_tau else f_ext
     q = w.w_acc * acc + w.w_gain * jnp.sum(lam) + w.w_ext * ext + w.w_vel * g  # Eq. (22)
     speed = jnp.dot(obs.xd, w.v_target) / jnp.maximum(safe_norm(w.v_target), 1e-12)
-    metrics = {"vel_err": g, "f_ext": f_ext, "acc": acc, "k_eig": lam, "speed": speed}
+    win = in_window(w, obs.t).astype(g.dtype)
+    # |v - v_target| along the target direction inside the window (the paper's Fig. 3 error);
+    # its time mean over mean(in_window) is the mean over the window
+    metrics = {"vel_err": g, "f_ext": f_ext, "acc": acc, "k_eig": lam, "speed": speed, "in_window": win,
+               "window_speed_err": win * jnp.abs(speed - safe_norm(w.v_target))}
     if tau is not None:
         metrics["tau_ext"] = safe_norm(tau)
     x_obj = getattr(obs, "x_obj", None)

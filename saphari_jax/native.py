@@ -31,8 +31,6 @@ controller (the impedance run by MuJoCo's actuators) and refuses "projected".
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
@@ -60,8 +58,7 @@ class NativeBackendError(ValueError):
 
 def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> mujoco.MjModel:
     """The pushing scene plus the 12 impedance actuators, with `config` applied by `pushing.mj_model`."""
-    config.validate()
-    spec = mujoco.MjSpec.from_file(str(pushing.asset_path()))
+    spec = pushing.mj_spec(config)
     joints = [f"pusher_x{i}" for i in (1, 2, 3)]
     for i, j in enumerate(joints):
         a = spec.add_actuator(name=f"ff_{i}", trntype=mujoco.mjtTrn.mjTRN_JOINT, target=j)
@@ -78,10 +75,7 @@ def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> muj
         a = spec.add_actuator(name=f"stiff_{n}", trntype=mujoco.mjtTrn.mjTRN_TENDON, target=f"u_{n}")
         a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_AFFINE, mujoco.mjtBias.mjBIAS_NONE
         a.gainprm[:3] = [0.0, -1.0, 0.0]  # force = -ctrl * L_a
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / pushing.ASSET
-        path.write_text(spec.to_xml())
-        m = pushing.mj_model(config, path=path)
+    m = spec.compile()
     if m.nu != NU:
         raise RuntimeError(f"native_model: expected {NU} actuators, got {m.nu}")
     return m

@@ -77,6 +77,7 @@ from mujoco import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
+from saphari_jax.envs import scene as scenes
 from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env
@@ -92,11 +93,8 @@ ARM_JOINTS = tuple(f"j{i}" for i in range(1, N_ARM + 1))
 R_DES = np.diag([-1.0, 1.0, -1.0])
 # Elbow-up posture the IK starts from and pulls towards in its null space.
 Q_REST = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0])  # rad
-BOX_GAP = 0.05  # m, box near face ahead of the pusher's front (as pushing.xml)
-BOX_Z = 0.049793  # m, box centre at its resting depth for 2 kg (as pushing.xml)
-PUSHER_RADIUS = 0.02  # m
-BOX_AHEAD = PUSHER_RADIUS + 0.05  # m, box centre ahead of the pusher point when touching
-BOX_ASIDE = np.array([0.35, -0.6, BOX_Z])  # m, where the box waits when with_box=False
+PUSHER_RADIUS = scenes.PUSHER_RADIUS  # m
+BOX_ASIDE_XY = np.array([0.35, -0.6])  # m, where the box waits when with_box=False
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
@@ -106,11 +104,12 @@ NU_ACTUATORS = 15  # actuators of the "actuators" controller (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
-class ArmConfig:
-    """Scene, controller, rates and solver of the arm pushing task."""
+class ArmConfig(scenes.SceneFields):
+    """Scene, controller, rates and solver of the arm pushing task (`envs.scene`)."""
 
-    box_mass: float = 2.0  # kg, (0, 50]
-    box_friction: float = 0.8  # sliding friction of box-table and pusher-box, (0, 2]
+    scene: str = "edge"  # "edge" (box along a fenced table edge, default) or "cube" (envs.scene)
+    box_mass: float | None = None  # kg, (0, 50]; None: the scene's (edge 0.5, cube 2.0)
+    box_friction: float | None = None  # box-table, pusher-box, box-fence, (0, 2]; None: the scene's
     with_box: bool = True  # False: the box waits aside and the pusher cannot touch it
     x_start: tuple = tuple(X_START)  # m, (3,) pusher start; the box is placed ahead of it
     x_goal: tuple = tuple(X_GOAL)  # m, (3,) goal; the straight start-goal line must be reachable
@@ -156,8 +155,7 @@ class ArmConfig:
         check, num, integer = c.check, c.num, c.integer
         point = c.point
 
-        num("box_mass", 0, 50)
-        num("box_friction", 0, 2)
+        self.check_scene(c)
         check("with_box", isinstance(self.with_box, bool), "True or False")
         point("x_start")
         point("x_goal")
@@ -387,31 +385,26 @@ def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"arm scene asset not found: {path}")
     spec = mujoco.MjSpec.from_file(str(path))
-    x_start = np.asarray(config.x_start, float)
+    x_start, x_goal = np.asarray(config.x_start, float), np.asarray(config.x_goal, float)
+    sc = config.scene_spec
     if config.with_box:
-        box_pos = x_start + np.array([0.0, PUSHER_RADIUS + BOX_GAP + 0.05, 0.0])
-        box_pos[2] = BOX_Z
+        box_pos = scenes.box_start(sc, x_start, x_goal, config.box_z)
     else:
-        box_pos = BOX_ASIDE
-    spec.body("box").pos = box_pos
+        box_pos = np.array([*BOX_ASIDE_XY, config.box_z])
+    scenes.apply(spec, sc, box_pos, sc.box_mass, sc.box_friction, x_start, x_goal)
+    if not config.with_box:  # the pusher touches nothing (neither box nor fences)
+        for g in ("pusher", "pusher_b"):
+            spec.geom(g).contype = 0
     if config.controller == "actuators":
         _add_impedance_actuators(spec, config, sensors)
-    m = spec.compile()
-    box = m.body("box").id
-    side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m
-    m.body_mass[box] = config.box_mass
-    m.body_inertia[box] = config.box_mass / 12.0 * (side[[1, 0, 0]] ** 2 + side[[2, 2, 1]] ** 2)
-    for g in ("box", "table", "pusher", "pusher_b"):  # MuJoCo takes the larger friction
-        m.geom_friction[m.geom(g).id, 0] = config.box_friction
-    if not config.with_box:
-        for g in ("pusher", "pusher_b"):
-            m.geom_contype[m.geom(g).id] = 0
-    m.opt.timestep = config.timestep
-    m.opt.solver = _SOLVERS[config.solver]
-    m.opt.iterations = config.iterations
-    m.opt.ls_iterations = config.ls_iterations
-    m.opt.tolerance = config.tolerance
-    m.opt.cone = _CONES[config.cone]
+    opt = spec.option
+    opt.timestep = config.timestep
+    opt.solver = _SOLVERS[config.solver]
+    opt.iterations = config.iterations
+    opt.ls_iterations = config.ls_iterations
+    opt.tolerance = config.tolerance
+    opt.cone = _CONES[config.cone]
+    m = spec.compile()  # derived constants (invweight0, subtreemass) follow the masses set above
     ix = arm_indices(m)
     # qpos0 is the hinges' kinematic reference (the DH zero), so the start goes into the
     # keyframe "start" (load it with mj_resetDataKeyframe(m, d, m.key("start").id)).

@@ -30,13 +30,12 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from saphari_jax.envs import scene as scenes
 from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env, Obs
 
-X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
-X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the seed
-BOX_Z = 0.049793  # m, box centre at its resting depth for 2 kg (pushing.xml)
-BOX_AHEAD = 0.07  # m, box centre ahead of the pusher point when touching (radius 0.02 + 0.05)
+X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
+X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
 ASSET = "pushing.xml"
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
@@ -46,17 +45,12 @@ _BOX_JOINTS = ("free", "upright")
 
 
 @dataclasses.dataclass(frozen=True)
-class PushingConfig:
-    """Scene, rates and solver of the pushing task.
+class PushingConfig(scenes.SceneFields):
+    """Scene, rates and solver of the pushing task (`envs.scene` for the named scenes)."""
 
-    The defaults are chosen from measurements (benchmarks/probe_pushing.py): with
-    K = 400 N/m and kappa_v = 40 N s/m the pusher stalls ~0.4 s at first contact while
-    the spring builds the 15.7 N needed to slide the box, overshoots to ~0.15 m/s, and
-    then chatters around 0.1 m/s (std ~0.015 m/s), yet moves the box ~0.37 m.
-    """
-
-    box_mass: float = 2.0  # kg, (0, 50]; the 0.1 m cube's inertia scales with it
-    box_friction: float = 0.8  # sliding friction of box-table and pusher-box, (0, 2]
+    scene: str = "edge"  # "edge" (box along a fenced table edge, default) or "cube" (envs.scene)
+    box_mass: float | None = None  # kg, (0, 50]; None: the scene's (edge 0.5, cube 2.0)
+    box_friction: float | None = None  # box-table, pusher-box, box-fence, (0, 2]; None: the scene's
     pusher_mass: float = 1.0  # kg, (0, 50]; apparent end-effector mass
     kappa_v: float = 40.0  # N s/m, [0, 1000]; default damping for policies (not used by step)
     dt: float = 0.01  # s, control period (100 Hz), (0, 0.1]
@@ -84,8 +78,7 @@ class PushingConfig:
         c = FieldChecker(self, "PushingConfig")
         check, num, integer = c.check, c.num, c.integer
 
-        num("box_mass", 0, 50)
-        num("box_friction", 0, 2)
+        self.check_scene(c)
         num("pusher_mass", 0, 50)
         num("kappa_v", 0, 1000, lo_open=False)
         num("dt", 0, 0.1)
@@ -121,6 +114,34 @@ def enable_precision(config: PushingConfig) -> None:
     jax.config.update("jax_enable_x64", config.validate().precision == "float64")
 
 
+def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = None) -> mujoco.MjSpec:
+    """The scene as an `MjSpec` with `config` applied (scene, masses, friction, box joint, solver).
+
+    Compile it (`spec.compile()`) after adding to it, e.g. the native backend's actuators.
+    See `mj_model` for the box joints.
+    """
+    config.validate()
+    path = Path(path) if path is not None else asset_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"pushing scene asset not found: {path}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    sc = config.scene_spec
+    scenes.apply(spec, sc, scenes.box_start(sc, X_START, X_GOAL, config.box_z), sc.box_mass, sc.box_friction,
+                 X_START, X_GOAL)
+    for g in ("pusher", "pusher_b"):
+        spec.geom(g).mass = config.pusher_mass / 2.0
+    if config.box_joint == "upright":
+        _upright_box(spec, sc.box_friction)
+    opt = spec.option
+    opt.timestep = config.timestep
+    opt.solver = _SOLVERS[config.solver]
+    opt.iterations = config.iterations
+    opt.ls_iterations = config.ls_iterations
+    opt.tolerance = config.tolerance
+    opt.cone = _CONES[config.cone]
+    return spec
+
+
 def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = None) -> mujoco.MjModel:
     """Loads the scene and applies `config` (masses, friction, timestep, solver, box joint).
 
@@ -132,45 +153,20 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
     coupling of normal load and of sliding and spinning; what is lost is tipping and the
     pressure shifting towards the leading edge. It replaces the four box-table contacts and
     the plane-box collision, the costliest part of the scene on a GPU (README, "Upright
-    box"); the "free" default is the seed's scene. The box starts at the free box's resting
-    height BOX_Z and settles 0.07-0.4 mm lower on its one contact within 0.1 s.
+    box"); "free" is the default. The box starts at the free box's resting height
+    (`PushingConfig.box_z`) and settles a fraction of a millimetre lower on its one contact.
 
     Args:
       config: the task config.
       path: MJCF file; defaults to the shipped `assets/pushing.xml`.
     """
-    config.validate()
-    path = Path(path) if path is not None else asset_path()
-    if not path.is_file():
-        raise FileNotFoundError(f"pushing scene asset not found: {path}")
-    spec = mujoco.MjSpec.from_file(str(path))
-    if config.box_joint == "upright":
-        _upright_box(spec)
-    m = spec.compile()
-    box, pusher = m.body("box").id, m.body("pusher").id
-    side = 2.0 * m.geom_size[m.geom("box").id]  # (3,) m, box edge lengths
-    m.body_mass[box] = config.box_mass
-    m.body_inertia[box] = config.box_mass / 12.0 * (side[[1, 0, 0]] ** 2 + side[[2, 2, 1]] ** 2)
-    m.body_mass[pusher] = config.pusher_mass
-    # MuJoCo takes the larger of two geoms' frictions: give all three the same value.
-    for g in ("box", "table", "pusher", "pusher_b"):
-        m.geom_friction[m.geom(g).id, 0] = config.box_friction
-    if config.box_joint == "upright":  # torsional friction on both sides (MuJoCo takes the larger)
-        for g in ("box_foot", "table"):
-            m.geom_friction[m.geom(g).id, :2] = config.box_friction * np.array([1.0, side[0] / np.sqrt(2.0)])
-    m.opt.timestep = config.timestep
-    m.opt.solver = _SOLVERS[config.solver]
-    m.opt.iterations = config.iterations
-    m.opt.ls_iterations = config.ls_iterations
-    m.opt.tolerance = config.tolerance
-    m.opt.cone = _CONES[config.cone]
-    return m
+    return mj_spec(config, path).compile()  # derived constants (invweight0, ...) follow the masses
 
 
 FOOT_RADIUS = 0.005  # m, the upright box's foot sphere
 
 
-def _upright_box(spec: mujoco.MjSpec) -> None:
+def _upright_box(spec: mujoco.MjSpec, friction: float) -> None:
     """Edits the scene for `box_joint="upright"` (see `mj_model`)."""
     body = spec.body("box")
     spec.delete(spec.joint("box"))
@@ -180,10 +176,15 @@ def _upright_box(spec: mujoco.MjSpec) -> None:
         body.add_joint(name=name, type=typ, axis=axis)
     box = spec.geom("box")
     half = float(box.size[2])
-    box.contype, box.conaffinity = 0, 2  # the pusher (contype 2) only, not the table
+    box.contype, box.conaffinity = 0, 6  # the pusher (contype 2) and fences (4), not the table
+    # torsional friction on both sides (MuJoCo takes the larger): the free box's four corners
+    torsion = friction * 2.0 * float(box.size[0]) / np.sqrt(2.0)
     body.add_geom(name="box_foot", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[FOOT_RADIUS, 0, 0],
                   pos=[0.0, 0.0, -half + FOOT_RADIUS], mass=0.0, contype=1, conaffinity=0, condim=4,
-                  solref=box.solref, solimp=box.solimp, rgba=[0.2, 0.4, 0.8, 1.0])
+                  solref=box.solref, solimp=box.solimp, rgba=[0.2, 0.4, 0.8, 1.0],
+                  friction=[friction, torsion, 0.0001])
+    table = spec.geom("table")
+    table.friction = [friction, torsion, table.friction[2]]
 
 
 def _is_upright(m: mujoco.MjModel) -> bool:

@@ -1,0 +1,188 @@
+"""What a pushing run reports: metrics by phase, the paper's claims checked in numbers, figures.
+
+Phases of a 10 s rollout (eq. 24, window reading): "window", the planned movement
+[t_on, t_off]; "after", the rest of the rollout after t_off; "whole", every step.
+Figures use matplotlib `Figure` objects (no pyplot global state).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+# two-sided 95 % quantiles of Student's t, df = 1..30 (df > 30: the normal 1.96)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+# Thresholds of the claims (the paper states them in words; these are the numbers checked)
+WINDOW_ERR_DROP = 0.40  # the learned window error is at least 40 % below the initial one
+WINDOW_ERR_MAX = 0.035  # m/s, ... and at most this
+PEAK_MAX = 0.2  # m/s, the learned x2 velocity peak stays below this
+BOX_TOL = 0.02  # m, the learned policy leaves the box within this of where the demonstration does
+
+
+def ci95(x, axis=0) -> np.ndarray:
+    """Half-width of the 95 % confidence interval of the mean over `axis` (Student's t); NaN for n < 2."""
+    x = np.asarray(x, float)
+    n = x.shape[axis]
+    if n < 2:
+        return np.full(np.delete(x.shape, axis), np.nan)
+    t = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
+    return t * np.std(x, axis=axis, ddof=1) / math.sqrt(n)
+
+
+def phase_masks(t: np.ndarray, window: tuple[float, float]) -> dict:
+    """name -> (N,) bool over the observation times t (s)."""
+    win = (t >= window[0]) & (t <= window[1])
+    return {"window": win, "after": t > window[1], "whole": np.ones_like(win)}
+
+
+def rollout_summary(res, window, v_target: float, x_obj_ref=None) -> dict:
+    """Per random seed (leading S axis) scalars of noise-free rollouts with traces.
+
+    Args:
+      res: a batched `RolloutResult` with traces (host arrays).
+      window: s, (t_on, t_off).
+      v_target: m/s, the target speed along x2.
+      x_obj_ref: (S, 3) m, where the demonstration leaves the box (for `box_vs_demo`).
+    """
+    obs = res.trace.obs
+    t = np.asarray(obs.t[0])
+    v2 = np.asarray(obs.xd[..., 1])  # (S, N) m/s
+    f = np.linalg.norm(np.asarray(obs.f_ext), axis=-1)  # (S, N) N
+    k = np.asarray(res.metrics["k_eig"])  # (S, N, 3) N/m
+    out = {}
+    for name, mk in phase_masks(t, window).items():
+        out[f"{name}_speed_err"] = np.mean(np.abs(v2[:, mk] - (v_target if name == "window" else 0.0)), 1)
+        out[f"{name}_f_ext_mean"] = np.mean(f[:, mk], 1)
+        out[f"{name}_k_eig_max_mean"] = np.mean(k[:, mk, -1], 1)
+        if "tau_ext" in res.metrics:
+            out[f"{name}_tau_ext_mean"] = np.mean(np.asarray(res.metrics["tau_ext"])[:, mk], 1)
+    out["whole_speed_err"] = np.mean(np.abs(v2 - np.where(phase_masks(t, window)["window"], v_target, 0.0)), 1)
+    out["peak_v2"] = np.max(v2, 1)
+    out["cost_vel_err_mean"] = np.mean(np.asarray(res.metrics["vel_err"]), 1)
+    x_obj = np.asarray(obs.x_obj)
+    out["box_travel"] = np.linalg.norm(x_obj[:, -1] - x_obj[:, 0], axis=-1)
+    out["final_box"] = x_obj[:, -1]
+    if x_obj_ref is not None:
+        out["box_vs_demo"] = np.linalg.norm(x_obj[:, -1] - np.asarray(x_obj_ref), axis=-1)
+    out["max_pusher_z"] = np.max(np.asarray(obs.x[..., 2]), 1)
+    out["diverged"] = np.asarray(res.diverged)
+    return {k: np.asarray(v).tolist() for k, v in out.items()}
+
+
+def claims(init: dict, final: dict, cost0, cost1) -> list[dict]:
+    """The paper's statements of Sec. 2.4 checked on the run: statement, measured, pass."""
+    e0, e1 = np.mean(init["window_speed_err"]), np.mean(final["window_speed_err"])
+    p0, p1 = np.mean(init["peak_v2"]), np.mean(final["peak_v2"])
+    f0, f1 = np.mean(init["whole_f_ext_mean"]), np.mean(final["whole_f_ext_mean"])
+    box = np.asarray(final["box_vs_demo"])
+    k0, k1 = np.mean(init["window_k_eig_max_mean"]), np.mean(final["window_k_eig_max_mean"])
+    c0, c1 = np.asarray(cost0), np.asarray(cost1)
+    rows = [
+        {"claim": "Fig. 3: after learning the velocity is significantly closer to the constant 0.1 m/s "
+                  f"(window mean |v2 - 0.1| falls by >= {WINDOW_ERR_DROP:.0%} and ends <= {WINDOW_ERR_MAX} m/s, "
+                  "mean over random seeds)",
+         "measured": f"{e0:.4f} -> {e1:.4f} m/s ({1 - e1 / e0:+.0%} change)",
+         "pass": bool(e1 <= (1 - WINDOW_ERR_DROP) * e0 and e1 <= WINDOW_ERR_MAX)},
+        {"claim": f"Fig. 3: the initial velocity presents high peaks; the learned one does not (peak v2 < {PEAK_MAX} m/s)",
+         "measured": f"peak {p0:.3f} -> {p1:.3f} m/s (mean over random seeds)",
+         "pass": bool(p0 > PEAK_MAX and p1 < PEAK_MAX)},
+        {"claim": "Fig. 4: the forces exerted on the object are reduced (mean |f_ext| over the rollout falls "
+                  f"while every learned policy leaves the box within {BOX_TOL * 100:.0f} cm of the demonstration's)",
+         "measured": f"{f0:.2f} -> {f1:.2f} N; box vs demonstration: max {np.max(box) * 100:.1f} cm",
+         "pass": bool(f1 < f0 and np.all(box <= BOX_TOL))},
+        {"claim": "C-PI2 lowers the cost for every random seed (learning curve)",
+         "measured": "cost ratio initial/final per random seed: " + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
+         "pass": bool(np.all(c1 < c0))},
+        {"claim": "the robot learns to increase its stiffness when the task requires it "
+                  "(largest stiffness eigenvalue over the window, mean over random seeds)",
+         "measured": f"{k0:.0f} -> {k1:.0f} N/m",
+         "pass": bool(k1 > k0)},
+    ]
+    return rows
+
+
+def claims_markdown(rows: list[dict]) -> str:
+    lines = ["| paper's statement | measured | pass |", "| --- | --- | --- |"]
+    lines += [f"| {r['claim']} | {r['measured']} | {'yes' if r['pass'] else 'no'} |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def band(ax, t, y, color, label):
+    """Mean over random seeds with a 95 % CI band (no band, and said so, for one seed)."""
+    y = np.asarray(y, float)
+    mean = np.mean(y, 0)
+    n = y.shape[0]
+    if n >= 2:
+        ax.plot(t, mean, color=color, lw=1.2, label=f"{label}: mean of {n} random seeds")
+        ci = ci95(y, 0)
+        ax.fill_between(t, mean - ci, mean + ci, color=color, alpha=0.2, lw=0)
+    else:
+        ax.plot(t, mean, color=color, lw=1.2, label=f"{label} (1 random seed, no band)")
+
+
+def trace_figures(out: str, t, r0, r1, seeds, total_rollouts: int, v_target: float, window,
+                  per_seed: bool = False) -> list[str]:
+    """Figs. 3-4 and the stiffness eigenvalues: initial vs learned, mean and 95 % CI over random seeds."""
+    from matplotlib.figure import Figure
+
+    series = [
+        ("velocity", lambda r: np.asarray(r.trace.obs.xd[..., 1]), "x2 velocity [m/s]",
+         "Fig. 3: end-effector velocity in x2"),
+        ("ext_force", lambda r: np.linalg.norm(np.asarray(r.trace.obs.f_ext), axis=-1), "|f_ext| [N]",
+         "Fig. 4: external force on the end-effector"),
+        ("stiffness", lambda r: np.asarray(r.metrics["k_eig"])[..., -1], "largest eigenvalue of K [N/m]",
+         "Stiffness: largest eigenvalue of K(t)"),
+    ]
+    if "tau_ext" in r0.metrics:
+        series.insert(2, ("ext_torque", lambda r: np.asarray(r.metrics["tau_ext"]), "|T_ext| [N m]",
+                          "Fig. 4: estimated external joint torques"))
+    written = []
+    groups = [("", slice(None), f"mean over {len(seeds)} random seeds" if len(seeds) > 1 else f"random seed {seeds[0]}")]
+    if per_seed:
+        groups += [(f"_seed{s}", slice(i, i + 1), f"random seed {s}") for i, s in enumerate(seeds)]
+    for name, fn, ylabel, title in series:
+        y0, y1 = fn(r0), fn(r1)
+        for suffix, sl, what in groups:
+            fig = Figure(figsize=(7, 3.6))
+            ax = fig.subplots()
+            ax.axvspan(window[0], window[1], color="0.92", lw=0, label="planned movement (eq. 24 window)")
+            band(ax, t, y0[sl], "C0", "initial (demonstration)")
+            band(ax, t, y1[sl], "C3", f"after C-PI² ({total_rollouts} rollouts)")
+            if name == "velocity":
+                tgt = np.where((t >= window[0]) & (t <= window[1]), v_target, 0.0)
+                ax.plot(t, tgt, color="C2", ls="--", lw=1, label=f"target {v_target} m/s (eq. 24)")
+            ax.set(xlabel="t [s]", ylabel=ylabel, title=f"{title} ({what})")
+            ax.legend(loc="upper right", fontsize=7)
+            fig.tight_layout()
+            path = os.path.join(out, f"{name}{suffix}.png")
+            fig.savefig(path, dpi=110)
+            written.append(path)
+    return written
+
+
+def learning_curve_figure(out: str, rolls, curve, seeds) -> str:
+    """Cost of the noise-free policy against rollouts: every random seed, mean and 95 % CI."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    for i in range(curve.shape[0]):
+        ax.plot(rolls, curve[i], color="0.7", lw=0.8)
+    mean = np.mean(curve, 0)
+    n = curve.shape[0]
+    ax.plot(rolls, mean, "o-", ms=3, color="C3", label=f"mean over {n} random seed{'s' if n > 1 else ''}")
+    if n >= 2:
+        ci = ci95(curve, 0)
+        ax.fill_between(rolls, mean - ci, mean + ci, color="C3", alpha=0.2, label="95 % CI of the mean")
+    ax.set(xlabel="rollouts", ylabel="cost S(τ₀) of the noise-free policy", yscale="log",
+           title="C-PI² on pushing: learning curve")
+    ax.legend()
+    fig.tight_layout()
+    path = os.path.join(out, "learning_curve.png")
+    fig.savefig(path, dpi=110)
+    return path
