@@ -355,7 +355,7 @@ def bench_mjx(rec, variant, pcfg, basis, cost, theta, w, forces, batches, loop_r
     """(a) raw mjx.step replaying `forces` and (b) the full pushing step, per batch."""
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
+    from saphari_jax._mjx import mjx
 
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
@@ -525,7 +525,7 @@ def bench_update(rec, args, precision, learners, loop_rate, physics, variant, na
 def bench_scaling(rec, precision, ks, ns, physics, repeats):
     """Cost vs K x N of the full pushing step (MJX), with compiled memory figures."""
     import jax
-    from mujoco import mjx
+    from saphari_jax._mjx import mjx
 
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
@@ -604,7 +604,7 @@ def main(args: argparse.Namespace) -> int:
     os.environ.setdefault("XLA_FLAGS", "--xla_gpu_triton_gemm_any=True")  # MJX's GPU advice
     import jax
 
-    jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
+    jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
     backend = jax.default_backend()
     gpu = backend == "gpu"
     precision = args.precision or ("float32" if gpu else "float64")

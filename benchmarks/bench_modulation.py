@@ -1,7 +1,7 @@
-"""Modulated-velocity evaluations per second for a batch of 10^6 points (seed's example).
+"""Modulated-velocity evaluations per second for a batch of 10^6 points (the paper's example).
 
 Prints and writes JSON to --out. Times the plain modulated velocity M f and the optimal
-modulated velocity f' = M f + u* (eqs. (2)-(5)) of the seed's A and sphere, jitted and vmapped.
+modulated velocity f' = M f + u* (eqs. (2)-(5)) of the paper's A and sphere, jitted and vmapped.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Probe: the upright box (PushingConfig.box_joint="upright") against the free box, in MuJoCo C.
 
-Runs the seed's demonstration policy and B perturbed CDMP policies (theta_x noise xi, as
+Runs the paper's demonstration policy and B perturbed CDMP policies (theta_x noise xi, as
 C-PI2 explores) through the native backend: the free box with the default solver (the
 reference) and the upright box with each solver preset of `--variants`. Reports the box's
 final position and yaw differences (split by whether the free box tipped, tilt > 5 deg at

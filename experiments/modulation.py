@@ -1,10 +1,10 @@
 """`saphari-jax modulation`: DS modulation and the optimal modulated velocity (Sec. 1, Fig. 1).
 
-For the seed's A (eq. 1) and sphere (r = 0.1, c = [0.2, 0.01, 0.1]) writes into --out:
+For the paper's A (eq. 1) and sphere (r = 0.1, c = [0.2, 0.01, 0.1]) writes into --out:
 fig1a.png (plain modulated flow: 3-D trajectory and |p| over time, the periodic orbit),
 fig1b.png (optimal modulated velocity: convergence) and metrics.json.
 
-Why every start shows the orbit: at the goal M(0) != I (Gamma(0) = 5 for the seed's
+Why every start shows the orbit: at the goal M(0) != I (Gamma(0) = 5 for the paper's
 sphere), and M(0) A has eigenvalues with positive real part, so the equilibrium of the
 modulated DS is unstable and the flow settles on a periodic orbit. Among a few candidate
 starts the one whose trajectory is periodic soonest (smallest return distance) is plotted.

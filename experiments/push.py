@@ -23,22 +23,25 @@ from experiments import report, runner
 
 
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
+BACKENDS = ("auto", "mjx", "native")
 
 
 @dataclasses.dataclass(frozen=True)
 class PushConfig:
-    """The embedded default config: the seed's settings (Sec. 2.4) where it gives them."""
+    """The embedded default config: the paper's settings (Sec. 2.4) where it gives them."""
 
     seeds: tuple = (0, 1, 2, 3, 4)  # one whole learner per seed (demo, noise)
-    total_rollouts: int = 150  # rollouts per learner; K + k (K - sigma) for an integer k
+    # rollouts per learner; K + k (K - sigma) for an integer k. The paper's Fig. 3 is after 150;
+    # 1000 are needed to reach it here (README, 'Where the limit lies')
+    total_rollouts: int = 1000
     n_rollouts: int = 10  # K
     n_reuse: int = 5  # sigma
-    xi_x: float = 0.01  # m, attractor exploration std
+    xi_x: float = 0.04  # m, attractor exploration std (the paper: 0.01; README, 'Where the limit lies')
     p_factor: float = 0.02  # stiffness exploration std / initial stiffness
     decay: float = 0.99  # per-update noise decay
-    h_lambda: float = 10.0  # sensitivity regulation (the seed does not give it; PI2's 10)
-    noise_model: str = "psd"  # "psd" (the seed's) or "sym_proj"
-    per_step_noise: bool = False  # the seed holds noise constant over a rollout
+    h_lambda: float = 10.0  # sensitivity regulation (the paper does not give it; PI2's 10)
+    noise_model: str = "psd"  # "psd" (the paper's) or "sym_proj"
+    per_step_noise: bool = False  # the paper holds noise constant over a rollout
     n_basis: int = 10  # p
     basis_variance: float = 0.3  # s^2, Sigma^T
     kappa_init: float = 400.0  # N/m, initial stiffness (single demonstration)
@@ -52,16 +55,17 @@ class PushConfig:
     w_move: float = 5e4
     w_goal: float = 5e5
     # per m, final box distance from where a pusher resting at the goal leaves it; not in
-    # the seed's cost (0), which lets some seeds learn to skirt the box (README)
+    # the paper's cost (0); the "edge" scene leaves the learner no way past the box anyway
     w_obj: float = 0.0
     v_target: float = 0.1  # m/s in x2
     # eq. (24): "window" (v_target during the planned movement, costs.planned_window) or
     # "short_of_goal" (v_target while the end-effector is short of the goal)
     target: str = "window"
     robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
-    # "mjx" (any device) or "native" (MuJoCo C across CPU threads; with robot "arm" it runs
-    # the arm's "actuators" controller, which physics_config() then selects by default)
-    backend: str = "mjx"
+    # "auto" (native when JAX's default device is a CPU, else mjx), "mjx" (any device) or
+    # "native" (MuJoCo C across CPU threads; with robot "arm" it runs the arm's "actuators"
+    # controller, which physics_config() then selects by default)
+    backend: str = "auto"
     physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig / ArmConfig overrides
 
     @classmethod
@@ -112,8 +116,8 @@ class PushConfig:
             bad("n_basis", "an int >= 3")
         if self.robot not in ROBOTS:
             bad("robot", sorted(ROBOTS))
-        if self.backend not in ("mjx", "native"):
-            bad("backend", ["mjx", "native"])
+        if self.backend not in BACKENDS:
+            bad("backend", list(BACKENDS))
         if self.backend == "native" and self.physics.get("controller", "actuators") != "actuators":
             raise ValueError(f"push config: physics.controller={self.physics['controller']!r} cannot run on "
                              "backend 'native'; allowed there: 'actuators' (the impedance inside MuJoCo)")
@@ -135,7 +139,7 @@ class PushConfig:
             raise ValueError(f"push config: unknown physics key(s) {unknown} for robot "
                              f"{self.robot!r}; allowed: {sorted(names)}")
         physics = dict(self.physics)
-        if self.robot == "arm" and self.backend == "native":
+        if self.robot == "arm" and "controller" not in physics and resolve_backend(self.backend) == "native":
             physics.setdefault("controller", "actuators")  # the only arm controller native runs
         return cls(**physics).validate()
 
@@ -143,21 +147,41 @@ class PushConfig:
     def n_tells(self) -> int:
         return self.total_rollouts // (self.n_rollouts - self.n_reuse)
 
+    def resolved(self) -> "PushConfig":
+        """This config with backend "auto" replaced by the backend it runs on."""
+        return dataclasses.replace(self, backend=resolve_backend(self.backend))
+
+
+def resolve_backend(backend: str) -> str:
+    """"auto" -> "native" (MuJoCo C across the CPU's threads) when JAX's default device is a CPU,
+    else "mjx" (GPU, TPU); other names unchanged."""
+    if backend != "auto":
+        return backend
+    import jax
+
+    return "native" if jax.default_backend() == "cpu" else "mjx"
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/push", help="results folder (default: %(default)s)")
     p.add_argument("--config", help="JSON file of PushConfig fields overriding the embedded defaults")
-    p.add_argument("--seeds", type=int, nargs="+", help="seeds (one learner each)")
+    p.add_argument("--seeds", type=int, nargs="+", help="random seeds (one learner each)")
     p.add_argument("--rollouts", type=int, help="total rollouts per learner (default 150)")
     p.add_argument("--noise-model", choices=["psd", "sym_proj"])
     p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
-    p.add_argument("--backend", choices=["mjx", "native"],
-                   help="mjx (default, any device) or native (MuJoCo C on CPU threads, faster on a laptop)")
+    p.add_argument("--backend", choices=list(BACKENDS),
+                   help="auto (default: native on a CPU, mjx on a GPU), mjx (any device) or native (MuJoCo C "
+                        "on the CPU's threads)")
     p.add_argument("--w-obj", type=float, help="weight (per m) of the final box distance from its goal; "
-                   "0 = the seed's cost (default), which never mentions the box")
+                   "0 = the paper's cost (default), which never mentions the box")
     p.add_argument("--box-joint", choices=["free", "upright"],
-                   help="the pusher's box: free (the seed's scene, default) or upright (no tipping, one "
-                        "foot contact: ~1.5x faster physics; README, 'Upright box')")
+                   help="the pusher's box: free (default) or upright (no tipping, one foot contact: "
+                        "faster physics; README, 'Upright box')")
+    p.add_argument("--scene", choices=["edge", "cube"],
+                   help="edge (default: a box guided along a fenced table edge) or cube (the open-table "
+                        "2 kg cube, for comparison); README, 'The pushing scene'")
+    p.add_argument("--precision", choices=["float32", "float64"],
+                   help="MJX precision (physics.precision; default float64, the native backend is always float64)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness for each random seed")
@@ -183,6 +207,10 @@ def config_from_args(args) -> PushConfig:
         d["w_obj"] = args.w_obj
     if getattr(args, "box_joint", None):
         d["physics"] = {**d.get("physics", {}), "box_joint": args.box_joint}
+    if getattr(args, "precision", None):
+        d["physics"] = {**d.get("physics", {}), "precision": args.precision}
+    if getattr(args, "scene", None):
+        d["physics"] = {**d.get("physics", {}), "scene": args.scene}
     return PushConfig.from_dict(d).validate()
 
 
@@ -268,14 +296,14 @@ def main(args: argparse.Namespace) -> int:
 
 def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False) -> int:
     """Runs the reproduction and writes every output into `out`."""
-    cfg.validate()
+    cfg = cfg.resolved().validate()
     resume_from = runner.prepare_folder(out, cfg.to_dict(), resume)  # before any compile
     os.makedirs(out, exist_ok=True)
     t_start = time.perf_counter()
 
     import jax
 
-    jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
+    jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
     from saphari_jax.learn import make_update, policy_cost
 
     if cfg.robot == "arm" and cfg.backend == "mjx" and jax.default_backend() == "cpu":

@@ -86,7 +86,7 @@ def claims(init: dict, final: dict, cost0, cost1) -> list[dict]:
         {"claim": "Fig. 3: after learning the velocity is significantly closer to the constant 0.1 m/s "
                   f"(window mean |v2 - 0.1| falls by >= {WINDOW_ERR_DROP:.0%} and ends <= {WINDOW_ERR_MAX} m/s, "
                   "mean over random seeds)",
-         "measured": f"{e0:.4f} -> {e1:.4f} m/s ({1 - e1 / e0:+.0%} change)",
+         "measured": f"{e0:.4f} -> {e1:.4f} m/s ({e1 / e0 - 1:+.0%})",
          "pass": bool(e1 <= (1 - WINDOW_ERR_DROP) * e0 and e1 <= WINDOW_ERR_MAX)},
         {"claim": f"Fig. 3: the initial velocity presents high peaks; the learned one does not (peak v2 < {PEAK_MAX} m/s)",
          "measured": f"peak {p0:.3f} -> {p1:.3f} m/s (mean over random seeds)",
@@ -179,8 +179,9 @@ def learning_curve_figure(out: str, rolls, curve, seeds) -> str:
     if n >= 2:
         ci = ci95(curve, 0)
         ax.fill_between(rolls, mean - ci, mean + ci, color="C3", alpha=0.2, label="95 % CI of the mean")
-    ax.set(xlabel="rollouts", ylabel="cost S(τ₀) of the noise-free policy", yscale="log",
+    ax.set(xlabel="rollouts", ylabel="cost S(τ₀) of the noise-free policy",
            title="C-PI² on pushing: learning curve")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
     ax.legend()
     fig.tight_layout()
     path = os.path.join(out, "learning_curve.png")

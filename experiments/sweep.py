@@ -42,17 +42,14 @@ import time
 
 import numpy as np
 
-from experiments import push, runner
+from experiments import push, report, runner
 
 HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
 WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj", "v_target")  # PushingWeights
 SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
 NOISE_MODELS = ("psd", "sym_proj")
 TOP_KEYS = ("base", "grid", "settings", "seeds")
-# two-sided 95 % quantiles of Student's t, df = 1..30 (df > 30: the normal 1.96)
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,9 +105,10 @@ class SweepConfig:
         if not isinstance(self.base, dict):
             raise ValueError("sweep config: 'base' must be an object of PushConfig fields")
         push.PushConfig.from_dict(self.base)  # unknown base keys; base may fix a swept key
-        if self.base.get("backend", "mjx") not in ("mjx", "native"):
-            raise ValueError(f"sweep config: base.backend={self.base['backend']!r}; allowed: 'mjx' (sharded "
-                             "over JAX devices) or 'native' (MuJoCo C across this host's CPU threads)")
+        if self.base.get("backend", "auto") not in push.BACKENDS:
+            raise ValueError(f"sweep config: base.backend={self.base['backend']!r}; allowed: 'auto' (native on a "
+                             "CPU, mjx on a GPU), 'mjx' (sharded over JAX devices) or 'native' (MuJoCo C across "
+                             "this host's CPU threads)")
         if not isinstance(self.grid, dict):
             raise ValueError("sweep config: 'grid' must map swept keys to lists of values")
         for k, vals in self.grid.items():
@@ -186,6 +184,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pair the grid's axes element-wise (an explicit list) instead of crossing them")
     p.add_argument("--rollouts", type=int, help="total rollouts per learner (base total_rollouts; default 150)")
     p.add_argument("--duration", type=float, help="s, rollout length (base physics.duration; default 10)")
+    p.add_argument("--precision", choices=["float32", "float64"],
+                   help="MJX precision (base physics.precision; default float64)")
     p.add_argument("--base", action="append", default=[], metavar="KEY=JSON",
                    help="override one PushConfig field, e.g. --base demo_t_move=0.8 (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
@@ -221,6 +221,8 @@ def config_from_args(args) -> SweepConfig:
         base["total_rollouts"] = args.rollouts
     if args.duration is not None:
         base["physics"] = dict(base.get("physics") or {}, duration=args.duration)
+    if args.precision is not None:
+        base["physics"] = dict(base.get("physics") or {}, precision=args.precision)
     d["base"] = base
     grid = dict(d.get("grid") or {})
     for k in SWEEPABLE:
@@ -272,7 +274,7 @@ def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_proc
     if distributed:
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
                                    process_id=process_id)
-    jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: avoids a CPU hang
+    jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
     devices = jax.devices()
     return jax.make_mesh((len(devices),), (runner.AXIS,), devices=devices)
 
@@ -316,6 +318,9 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         process_id=None) -> int:
     """Runs the sweep and writes every output into `out`."""
     cfg.validate()
+    if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
+        sharded = distributed or (cpu_devices or 1) > 1
+        cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": "mjx" if sharded else push.resolve_backend("auto")})
     if cfg.base.get("backend") == "native" and (distributed or (cpu_devices or 1) > 1):
         raise ValueError("sweep: base.backend 'native' runs on this host's CPU threads; it cannot be "
                          "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
@@ -345,11 +350,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
 
 
 def _ci95(x: np.ndarray) -> float:
-    n = len(x)
-    if n < 2:
-        return float("nan")
-    t = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
-    return float(t * np.std(x, ddof=1) / math.sqrt(n))
+    return float(report.ci95(np.asarray(x, float)))
 
 
 def noise_axis(settings: list[dict]) -> str:
@@ -359,6 +360,12 @@ def noise_axis(settings: list[dict]) -> str:
         if k in varying:
             return k
     return "xi_x"
+
+
+def _window_err(row: dict) -> float:
+    """m/s, a row's mean |v - v_target| over eq. (24)'s window (its time means over in_window)."""
+    w = row.get("in_window", 0.0)
+    return float(row["window_speed_err"] / w) if w and "window_speed_err" in row else float("nan")
 
 
 def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
@@ -380,9 +387,14 @@ def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
             "cost_cv": float(np.std(cf) / np.mean(cf)) if np.all(np.isfinite(cf)) else float("inf"),
             "improvement_mean": float(np.mean(c0 / cf)),
             "vel_err_mean": float(np.mean([r["vel_err"] for r in fr])),
+            # m/s, eq. (24) window: mean |v - v_target| over the planned movement, initial and final
+            "window_speed_err_initial": float(np.mean([_window_err(first[r["learner"]]) for r in fr])),
+            "window_speed_err_mean": float(np.mean([_window_err(r) for r in fr])),
             "f_ext_mean": float(np.mean([r["f_ext"] for r in fr])),
-            # m, where the final policies leave the box (the seed's cost never mentions it)
+            # m, where the final policies leave the box (the paper's cost never mentions it)
             "box_dist_mean": float(np.mean([r.get("final_box_dist", np.nan) for r in fr])),
+            "box_dist_max": float(np.max([r.get("final_box_dist", np.nan) for r in fr])),
+            "n_box_short": int(sum(r.get("final_box_dist", 0.0) > BOX_SHORT for r in fr)),
             "k_eig_mean": [float(np.mean([r[f"k_eig_{i}"] for r in fr])) for i in range(3)],
             "n_nonfinite": int(np.sum(bad)),
             "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),

@@ -64,7 +64,7 @@ def make_basis(
       n_basis: p >= 2, number of basis functions.
       duration: s, movement duration (centers at 0 and `duration` inclusive).
       dt: s, control period; N = round(duration / dt) steps.
-      variance: s^2, Sigma^T of every Gaussian (0.3 in the seed).
+      variance: s^2, Sigma^T of every Gaussian (0.3 in the paper).
     """
     for name, v, ok, rng in (
         ("n_basis", n_basis, isinstance(n_basis, (int, np.integer)) and n_basis >= 2, "an int >= 2"),

@@ -52,7 +52,7 @@ def command_eq6(h, theta_x, theta_p, kappa_v, x, xd) -> jax.Array:
 def cdmp_policy(basis: Basis) -> Policy:
     """The CDMP as a `rollout.Policy` over `CDMPParams` with a leading time axis T.
 
-    T = 1: one exploration sample held over the rollout (the seed's choice);
+    T = 1: one exploration sample held over the rollout (the paper's choice);
     T = N: a sample per control step. Step i reads h_{t_i} from the basis.
     """
     h_table = basis.h

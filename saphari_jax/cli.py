@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # subcommand -> (module, one-line help)
@@ -18,6 +19,31 @@ COMMANDS = {
     "sweep": ("experiments.sweep", "sweeps of exploration noise etc.: whole learners side by side, sharded"),
     "bench": ("benchmarks.bench", "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
 }
+
+
+def compilation_cache_dir() -> str | None:
+    """Where compiled programs persist between runs (None: off).
+
+    On by default in the user cache folder ($XDG_CACHE_HOME or ~/.cache, then
+    saphari_jax/jax); SAPHARI_JAX_CACHE_DIR moves it, SAPHARI_JAX_CACHE=0 turns it off, and
+    JAX's own JAX_COMPILATION_CACHE_DIR, where set, wins.
+    """
+    if os.environ.get("SAPHARI_JAX_CACHE", "1").lower() in ("0", "off", "false", "no"):
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.environ.get("SAPHARI_JAX_CACHE_DIR") or os.path.join(base, "saphari_jax", "jax")
+
+
+def _enable_compilation_cache() -> None:
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(p)
     args = parser.parse_args(argv)
+    _enable_compilation_cache()
     return int(modules[args.command].main(args) or 0)
 
 

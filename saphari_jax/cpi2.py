@@ -14,7 +14,7 @@ executed parameters theta + eps of those sigma rollouts, so their noise is re-ex
 relative to the current parameters as eps' = (theta_old + eps) - theta_new. Every call
 of `tell` receives K - sigma rollouts, so shapes never change and one compile serves the
 whole run; before the first update the buffer is empty, so the first `tell` only fills
-it and the first update comes after 2 (K - sigma) rollouts, which for the seed's
+it and the first update comes after 2 (K - sigma) rollouts, which for the paper's
 K = 2 sigma = 10 is exactly its "first update after 10 rollouts".
 
 Everything a sweep varies lives in `CPI2Hyper` (arrays in the state), so vmapping
@@ -46,14 +46,14 @@ from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
 class CPI2Hyper(NamedTuple):
     """Sweepable hyperparameters (arrays, so a sweep is a vmap, never a recompile)."""
 
-    xi_x: jax.Array  # () m, std of attractor exploration xi^x (0.01 in the seed)
+    xi_x: jax.Array  # () m, std of attractor exploration xi^x (0.01 in the paper)
     p_factor: jax.Array  # () std of stiffness exploration / initial stiffness (0.02)
     decay: jax.Array  # () per-update noise decay gamma (0.99)
     h_lambda: jax.Array  # () sensitivity regulation constant h_lambda of eq. (17)
 
 
 def hyper(xi_x=0.01, p_factor=0.02, decay=0.99, h_lambda=10.0, dtype=None) -> CPI2Hyper:
-    """Builds `CPI2Hyper` from numbers (the seed's values by default; h_lambda = 10 as in PI2)."""
+    """Builds `CPI2Hyper` from numbers (the paper's values by default; h_lambda = 10 as in PI2)."""
     a = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
     return CPI2Hyper(a(xi_x), a(p_factor), a(decay), a(h_lambda))
 
@@ -179,7 +179,7 @@ def cpi2(
 
     Args:
       basis: temporal basis (N steps, p functions).
-      n_rollouts: K, rollouts per update (10 in the seed).
+      n_rollouts: K, rollouts per update (10 in the paper).
       n_reuse: sigma, best rollouts of the previous update reused (5); 0 <= sigma <= K/2.
       noise_model: stiffness noise, one of `noise.NOISE_MODELS`.
       per_step_noise: redraw noise every step (T = N) instead of once per rollout.

@@ -1,6 +1,6 @@
 """Learning from demonstration: synthetic human-like demonstrations and the CDMP fit.
 
-The seed initialises its policy from one kinesthetic demonstration recorded without the
+The paper initialises its policy from one kinesthetic demonstration recorded without the
 object; that data is not public, so `synthetic_demos` generates human-like ones.
 """
 

@@ -3,7 +3,7 @@
 Sec. 1 and 1.1 of SAPHARI D6.2.1. A first-order DS p' = f(p) is modulated as
 p' = M(p) f(p) (Khansari-Zadeh & Billard 2012, ref. [3]) so that obstacle surfaces are
 never penetrated; because M(p) depends on p the modulated DS can end on a periodic orbit
-(Fig. 1a, the seed's eq. (1)). The optimal modulated velocity f' = M f + u*, eqs. (2)-(5),
+(Fig. 1a, the paper's eq. (1)). The optimal modulated velocity f' = M f + u*, eqs. (2)-(5),
 restores the Lyapunov decrease V' <= -gamma(p) while keeping impenetrability (Fig. 1b).
 
 Everything is written for one point p: (d,) and batched with `jax.vmap` at the call site.
@@ -36,7 +36,7 @@ no normal constraint at all. Three closed forms are selectable by `constraint`:
 * ``"tangent_u"``: n^T u = 0 at every p (the spec's "n^T u = 0, forall p", KKT (3) verbatim):
   the normal velocity stays exactly lambda_n n^T f. Correct on the surface, but the far-away
   obstacle's normal also constrains u in free space, where the curve g // n makes u diverge;
-  on the seed's example RK4 then jumps across V levels (measured in tests/experiment).
+  on the paper's example RK4 then jumps across V levels (measured in tests/experiment).
 * ``"paper_eq5"``: eq. (5) verbatim (u = 0 when inactive, eq. (4)).
 """
 
@@ -653,7 +653,7 @@ def integrate(field: Callable, p0: jax.Array, dt, n_steps: int, t0=0.0) -> tuple
     return ts, jnp.concatenate([p0[None], ps])
 
 
-# ---------------------------------------------------------------- the seed's example
+# ---------------------------------------------------------------- the paper's example
 
 
 SEED_A = np.array([[-8.2, 1.0, 1.0], [-45.0, -3.0, 0.0], [0.0, 8.3, 5.3]])  # Eq. (1)

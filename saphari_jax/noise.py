@@ -2,7 +2,7 @@
 
 Two stiffness noise models (`NOISE_MODELS`):
 
-* "psd" (the seed's, default): eps^P = s / sqrt(2m) G G^T with G ~ N(0, 1)^(m x m), a
+* "psd" (the paper's, default): eps^P = s / sqrt(2m) G G^T with G ~ N(0, 1)^(m x m), a
   scaled Wishart draw, so that the diagonal entries have standard deviation s. Every
   sample is symmetric PSD, so theta^P + eps^P stays PSD, but its mean is
   s sqrt(m/2) I > 0: this model can only ever raise stiffness.
@@ -13,7 +13,7 @@ Two stiffness noise models (`NOISE_MODELS`):
   parameters, so does theta^P.
 
 The standard deviation of stiffness noise for basis j is `p_factor * p_scale_j`, with
-`p_scale_j` the mean eigenvalue of the initial theta^P_j (the seed: 2 % of the initial
+`p_scale_j` the mean eigenvalue of the initial theta^P_j (the paper: 2 % of the initial
 stiffness). Both standard deviations decay as decay^n_updates.
 """
 

@@ -1,4 +1,4 @@
-"""Float64 NumPy oracles written loop by loop from the seed (no vectorisation tricks)."""
+"""Float64 NumPy oracles written loop by loop from the paper (no vectorisation tricks)."""
 
 import numpy as np
 

@@ -18,9 +18,9 @@ import pytest
 from saphari_jax.envs import arm
 from saphari_jax.rollout import Action, Cost, Policy, rollout
 
-jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: hangs otherwise
+jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
 
-K_INIT = 400.0  # N/m, the seed's initial isotropic stiffness
+K_INIT = 400.0  # N/m, the paper's initial isotropic stiffness
 KAPPA_V = 40.0  # N s/m
 V_PUSH = 0.1  # m/s
 T_ORACLE = 1.2  # s compared against native MuJoCo (contact starts at ~0.6 s)
@@ -134,7 +134,10 @@ def test_model_limits_masses_and_collisions(model):
         for g2 in range(g1 + 1, m.ngeom):
             if (m.geom_contype[g1] & m.geom_conaffinity[g2]) or (m.geom_contype[g2] & m.geom_conaffinity[g1]):
                 pairs.add(frozenset((m.geom(g1).name, m.geom(g2).name)))
-    assert pairs == {frozenset(p) for p in (("box", "table"), ("box", "pusher"), ("box", "pusher_b"))}
+    fences = {frozenset((f"fence_box_{s}", "box")) for s in ("left", "right")}
+    fences |= {frozenset((f"fence_pusher_{s}", p)) for s in ("left", "right") for p in ("pusher", "pusher_b")}
+    fences |= {frozenset(("table", p)) for p in ("pusher", "pusher_b")}  # the pusher stands on the table
+    assert pairs == {frozenset(p) for p in (("box", "table"), ("box", "pusher"), ("box", "pusher_b"))} | fences
 
 
 def test_ik_start_pose(model):
@@ -146,7 +149,8 @@ def test_ik_start_pose(model):
     assert np.all(np.abs(q) < ix.jnt_range[:, 1] - 0.05)
     # face normal (link7 y) along +x2, box 5 cm ahead of the spheres' front
     box_y = d.xpos[m.body("box").id][1]
-    assert box_y - 0.05 - (arm.X_START[1] + 0.02) == pytest.approx(0.05, abs=1e-9)
+    half = arm.ArmConfig().scene_spec.box_half[1]
+    assert box_y - half - (arm.X_START[1] + 0.02) == pytest.approx(0.05, abs=1e-9)
 
 
 # The "actuators" controller (joint damping in place of null-space damping, no Coriolis
@@ -187,7 +191,7 @@ def test_ext_torque_estimate_in_contact(native_push):
     contact = np.linalg.norm(tt, axis=1) > 0
     assert contact.sum() > 150  # pushing for most of the 3 s
     rms_true = np.sqrt(np.mean(tt[contact] ** 2))
-    assert rms_true > 1.0  # N m, a real push
+    assert rms_true > 0.5  # N m, a real push (mu m g = 2.5 N on levers of about 0.5 m)
     assert np.sqrt(np.mean((te - tt) ** 2)) < TOL_EST_RMS * rms_true
     assert np.abs(smooth(te) - smooth(tt)).max() < TOL_EST_SMOOTH
 
@@ -195,7 +199,8 @@ def test_ext_torque_estimate_in_contact(native_push):
 def test_cartesian_force_and_push(native_push):
     r = native_push
     push = slice(100, None)
-    assert r["f"][push, 1].mean() < -5.0  # the box pushes back on the pusher in -x2
+    # the box pushes back on the pusher in -x2 with about its sliding friction mu m g
+    assert r["f"][push, 1].mean() < -0.8 * arm.ArmConfig().scene_spec.sliding_force
     assert r["qpos"][-1, 1] - r["qpos"][0, 1] > 0.1  # m, box moved in +x2
     w, _, _, z = r["qpos"][:, 3:7].T
     assert np.abs(np.degrees(2 * np.arctan2(z, w))).max() < 5.0  # the flat face holds the yaw

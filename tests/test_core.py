@@ -108,10 +108,10 @@ def test_noise_models(model):
 
 
 def test_pushing_costs_match_numpy():
-    w = pushing_weights(x_goal=(-0.5087, 0.4232, 0.0501))
+    w = pushing_weights(x_goal=(-0.5087, 0.4232, 0.0501), t_window=(0.5, 4.876))
     k = jnp.array([[400.0, 30.0, 0.0], [30.0, 500.0, 10.0], [0.0, 10.0, 300.0]])
     obs = Obs(x=jnp.array([-0.53, 0.1, 0.05]), xd=jnp.array([0.01, 0.07, 0.0]),
-              xdd=jnp.array([0.0, 0.5, 0.1]), f_ext=jnp.array([0.2, -6.0, 0.0]))
+              xdd=jnp.array([0.0, 0.5, 0.1]), f_ext=jnp.array([0.2, -6.0, 0.0]), t=jnp.asarray(2.0))
     act = Action(x_d=jnp.zeros(3), k=k, command=jnp.zeros(3), kappa_v=jnp.asarray(40.0))
     q, met = pushing_cost().step(w, obs, act)
     xd, xdd, f = (np.asarray(a, np.float64) for a in (obs.xd, obs.xdd, obs.f_ext))
@@ -120,8 +120,16 @@ def test_pushing_costs_match_numpy():
     np.testing.assert_allclose(q, ref, rtol=RTOL)
     np.testing.assert_allclose(jnp.sum(met["k_eig"]), np.trace(np.asarray(k)), rtol=RTOL)
     np.testing.assert_allclose(stiffness_eigenvalues(k), np.linalg.eigvalsh(np.asarray(k, np.float64)), rtol=RTOL)
+    for t in (0.4, 5.0):  # outside the planned movement [0.5, 4.876] s: target velocity 0
+        _, met2 = pushing_cost().step(w, obs._replace(t=jnp.asarray(t)), act)
+        np.testing.assert_allclose(met2["vel_err"], np.linalg.norm(xd), rtol=RTOL)
+        assert float(met2["in_window"]) == 0.0 and float(met2["window_speed_err"]) == 0.0
+    np.testing.assert_allclose(met["window_speed_err"], abs(0.07 - 0.1), rtol=RTOL)
+    by_state = pushing_weights(x_goal=(-0.5087, 0.4232, 0.0501), target="short_of_goal")
+    _, met3 = pushing_cost().step(by_state, obs, act)  # short of the goal: target 0.1 m/s in x2
+    np.testing.assert_allclose(met3["vel_err"], met["vel_err"], rtol=RTOL)
     past = obs._replace(x=jnp.array([-0.51, 0.43, 0.05]))
-    _, met2 = pushing_cost().step(w, past, act)  # past the goal: target velocity 0
+    _, met2 = pushing_cost().step(by_state, past, act)  # past the goal: target velocity 0
     np.testing.assert_allclose(met2["vel_err"], np.linalg.norm(xd), rtol=RTOL)
     phi = pushing_cost().terminal(w, obs)
     ref_phi = 5e4 * np.linalg.norm(xd) + 5e5 * np.linalg.norm(np.array([-0.5087, 0.4232, 0.0501]) - np.asarray(obs.x, np.float64))
@@ -183,13 +191,14 @@ def test_pushing_cost_ext_source():
     w = pushing_weights(x_goal=(0.0, 1.0, 0.0), w_acc=0.0, w_gain=0.0, w_vel=0.0, w_ext=1.0)
     z = jnp.zeros(3)
     act = Action(x_d=z, k=jnp.zeros((3, 3)), command=z, kappa_v=jnp.asarray(0.0))
-    obs = TorqueObs(x=z, xd=z, xdd=z, f_ext=jnp.array([3.0, 4.0, 0.0]), tau_ext=jnp.full(7, 2.0))
+    obs = TorqueObs(x=z, xd=z, xdd=z, f_ext=jnp.array([3.0, 4.0, 0.0]), t=jnp.asarray(1.0),
+                    tau_ext=jnp.full(7, 2.0))
     q_auto, met = pushing_cost().step(w, obs, act)
     np.testing.assert_allclose(q_auto, np.sqrt(28.0), rtol=RTOL)  # torque norm
     np.testing.assert_allclose(met["f_ext"], 5.0, rtol=RTOL)  # force kept for plots
     q_force, _ = pushing_cost("force").step(w, obs, act)
     np.testing.assert_allclose(q_force, 5.0, rtol=RTOL)
-    plain = Obs(x=z, xd=z, xdd=z, f_ext=obs.f_ext)
+    plain = Obs(x=z, xd=z, xdd=z, f_ext=obs.f_ext, t=jnp.asarray(1.0))
     with pytest.raises(ValueError, match="tau_ext"):
         pushing_cost("torque").step(w, plain, act)
     with pytest.raises(ValueError, match="ext_source"):

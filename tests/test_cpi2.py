@@ -130,7 +130,7 @@ def test_invariants_over_many_draws(basis, noise_model):
     np.testing.assert_allclose(info.xi_x[1:], 0.05 * 0.9 ** n_upd[:-1], rtol=1e-5)  # decay
     assert int(state.n_updates) == 39 and int(state.n_rollouts) == 200
     if noise_model == "psd":
-        # the seed's noise: every draw PSD, so the first update delta_p is PSD too
+        # the paper's noise: every draw PSD, so the first update delta_p is PSD too
         assert float(jnp.min(eps_eig[0])) >= -1e-3
         assert float(jnp.min(jnp.linalg.eigvalsh(info.delta_p[1]))) >= -1e-3
     else:

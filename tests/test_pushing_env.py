@@ -13,10 +13,10 @@ import pytest
 from saphari_jax.rollout import Action, Cost, Policy, batched_rollout
 from saphari_jax.envs import pushing
 
-jax.config.update("jax_cpu_enable_async_dispatch", False)  # NOTES-mjx: hangs otherwise
+jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
 
-K_INIT = 400.0  # N/m, the seed's initial isotropic stiffness
-V_PUSH = 0.1  # m/s, the seed's target speed
+K_INIT = 400.0  # N/m, the paper's initial isotropic stiffness
+V_PUSH = 0.1  # m/s, the paper's target speed
 T_ORACLE = 3.0  # s compared against native MuJoCo
 T_FREE = 0.5  # s, the pusher reaches the box at ~0.55 s: before that, contact-free
 # Before contact MJX float64 and C MuJoCo run the same arithmetic up to summation order
@@ -141,7 +141,8 @@ def test_f_ext_sign_and_box_moves_forward(oracle):
     a, dt = oracle["mjx"], oracle["config"].dt
     push = slice(int(1.0 / dt), None)
     assert np.all(a["f"][: int(T_FREE / dt)] == 0.0)  # no contact before reaching the box
-    assert a["f"][push, 1].mean() < -5.0  # box pushes back on the pusher in -x2
+    # the box pushes back on the pusher in -x2 with about its sliding friction mu m g
+    assert a["f"][push, 1].mean() < -0.8 * oracle["config"].scene_spec.sliding_force
     assert np.all(a["f"][push, 1] <= 1e-9)  # contacts only push
     assert a["box"][-1, 1] - a["box"][0, 1] > 0.1  # m moved in +x2 in 3 s
     w, _, _, z = a["box"][:, 3:7].T

@@ -1,4 +1,4 @@
-"""The modulated-DS reaching policy inside the rollout engine (issue 3, item 5)."""
+"""The modulated-DS reaching policy inside the rollout engine."""
 
 from __future__ import annotations
 

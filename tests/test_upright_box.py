@@ -1,4 +1,4 @@
-"""The upright box (PushingConfig.box_joint="upright") against the seed's free box.
+"""The upright box (PushingConfig.box_joint="upright") against the paper's free box.
 
 The upright box trades tipping for speed: one foot contact with the table instead of four
 corner contacts (saphari_jax/envs/pushing.py, `mj_model`). These tests pin what it keeps:
@@ -56,13 +56,14 @@ def test_upright_model():
     assert m.nq == 7 and m.nv == 7  # 3 + 1 box dofs, 3 pusher slides
     foot, box, table = m.geom("box_foot").id, m.geom("box").id, m.geom("table").id
     assert m.geom_condim[foot] == 4
-    np.testing.assert_allclose(m.geom_friction[foot, :2], [c.box_friction, c.box_friction * 0.1 / np.sqrt(2)])
+    mu = c.scene_spec.box_friction
+    np.testing.assert_allclose(m.geom_friction[foot, :2], [mu, mu * 0.1 / np.sqrt(2)])
     # the box geom meets the pusher but not the table; the foot meets the table only
     collide = lambda a, b: bool(m.geom_contype[a] & m.geom_conaffinity[b] or m.geom_contype[b] & m.geom_conaffinity[a])  # noqa: E731
     assert not collide(box, table) and collide(box, m.geom("pusher").id) and collide(foot, table)
     assert not collide(foot, m.geom("pusher").id)
     np.testing.assert_array_equal(m.body_ipos[m.body("box").id], 0.0)  # the foot is massless
-    assert m.body_mass[m.body("box").id] == c.box_mass
+    assert m.body_mass[m.body("box").id] == c.scene_spec.box_mass
 
 
 @pytest.mark.parametrize("box_joint", ["free", "upright"])

@@ -1,8 +1,8 @@
 """MJX object pushing with a 7-DoF KUKA-LWR-IV+-like arm under Cartesian impedance control.
 
 The scene (`assets/arm.xml`) is the pushing scene of `pushing.py` (table top z = 0, a
-0.1 m box, the seed's start and goal) with the floating pusher replaced by an arm whose
-base stands at the origin (the seed's robot base frame) and whose flange carries the
+0.1 m box, the paper's start and goal) with the floating pusher replaced by an arm whose
+base stands at the origin (the paper's robot base frame) and whose flange carries the
 same flat two-sphere pusher, pointing down. The controlled point x is the midpoint of the
 two sphere centres (site "pusher").
 
@@ -73,7 +73,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from saphari_jax._mjx import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
@@ -82,8 +82,8 @@ from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.envs._validate import FieldChecker
 from saphari_jax.rollout import Action, Env
 
-X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the seed
-X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the seed
+X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
+X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
 ASSET = "arm.xml"
 N_ARM = 7
 ARM_JOINTS = tuple(f"j{i}" for i in range(1, N_ARM + 1))
@@ -549,7 +549,7 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
 
     def reset(key: jax.Array) -> ArmState:
         del key  # deterministic start
-        # inside the trace: a replace outside jit would trigger a second compile (NOTES-mjx)
+        # inside the trace: a replace outside jit would trigger a second compile
         return state0._replace(data=state0.data.replace(qpos=jnp.asarray(qpos_start, dtype)))
 
     def observe(state: ArmState) -> ArmObs:

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from saphari_jax._mjx import mjx
 
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs._validate import FieldChecker

@@ -1,4 +1,4 @@
-"""Reaching past an obstacle with a modulated DS inside the rollout engine (Sec. 1, issue 3.5).
+"""Reaching past an obstacle with a modulated DS inside the rollout engine (Sec. 1).
 
 An end-effector point mass in 3-D (pure JAX, like `envs.toy`) is driven by the impedance
 law at the physics rate; the policy's desired motion comes from the modulated DS of

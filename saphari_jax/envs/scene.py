@@ -9,8 +9,8 @@ scenes:
 * "edge" (the default): a 0.1 m x 0.1 m box, 0.3 m tall, of 0.5 kg with friction 0.5
   (about 2.5 N to slide it), guided along the start-goal line by two fences 1 cm beside
   it; two more fences 3 cm beside the pusher keep the pusher in the box's lane. The box is
-  taller than any explored pusher path can clear and the pusher cannot pass beside it, so
-  a learner cannot bypass the box; it can only push it. The numbers are chosen by measurement
+  taller than any explored pusher path can clear, the pusher cannot pass beside it, and it
+  stands on the table, so a learner cannot bypass the box; it can only push it. The numbers are chosen by measurement
   (benchmarks/probe_scene.py, README "The pushing scene").
 * "cube": a 0.1 m cube of 2 kg with friction 0.8 (about 15.7 N) on an open table, the
   scene this project used before. Its friction load makes the w_ext term outweigh the
@@ -19,7 +19,8 @@ scenes:
 Masses, sizes and frictions are written into the `MjSpec` before it compiles, so MuJoCo's
 derived constants (`body_invweight0`, `dof_invweight0`, `body_subtreemass`) match them.
 
-Collision bits: table 1/1; box 1/7 (table, pusher, its fences); pusher spheres 2/0; the
+Collision bits: table 1/3 (box and, in the edge scene, the pusher: it cannot pass under
+the box); box 1/7 (table, pusher, its fences); pusher spheres 2/0; the
 box's fences 4/0 (the box only), the pusher's fences 8/2 (the pusher only). The fences are
 planes (cheap pairs in MJX: plane-box, plane-sphere).
 """
@@ -42,9 +43,14 @@ class Scene:
     box_friction: float  # sliding friction of box-table, pusher-box, box-fence
     fence: bool  # two guide fences along x2 beside the box and the pusher
 
+    @property
+    def sliding_force(self) -> float:
+        """N, mu m g: the force that slides the box on the table."""
+        return self.box_friction * self.box_mass * 9.81
+
 
 SCENES = {
-    "edge": Scene(box_half=(0.05, 0.05, 0.10), box_mass=0.5, box_friction=0.5, fence=True),
+    "edge": Scene(box_half=(0.05, 0.10, 0.10), box_mass=0.5, box_friction=0.5, fence=True),
     "cube": Scene(box_half=(0.05, 0.05, 0.05), box_mass=2.0, box_friction=0.8, fence=False),
 }
 FENCE_GAP = 0.01  # m, clearance between the box's fences and its sides
@@ -72,13 +78,16 @@ def box_start(scene: Scene, x_start: np.ndarray, x_goal: np.ndarray, box_z: floa
 
 
 @functools.lru_cache(maxsize=64)
-def resting_height(box_half: tuple, box_mass: float, box_friction: float, timestep: float) -> float:
+def resting_height(box_half: tuple, box_mass: float, box_friction: float, timestep: float,
+                   solver: str = "Newton", iterations: int = 4, ls_iterations: int = 8,
+                   tolerance: float = 1e-6, cone: str = "elliptic") -> float:
     """m, the box centre's height at rest on the table's soft contact (simulated in MuJoCo C).
 
-    The box starts there, so nothing drops at t = 0. Same solref/solimp and timestep as the
-    scenes (the depth depends on both).
+    The box starts there, so nothing drops at t = 0. Same solref/solimp, timestep and solver
+    as the scene (the depth depends on all of them).
     """
-    xml = f"""<mujoco><option timestep="{timestep}"/>
+    xml = f"""<mujoco><option timestep="{timestep}" solver="{solver}" iterations="{iterations}"
+        ls_iterations="{ls_iterations}" tolerance="{tolerance}" cone="{cone}"/>
       <default><geom solref="0.02 1" solimp="0.9 0.95 0.001"/></default>
       <worldbody><geom type="plane" size="1 1 0.1" friction="{box_friction} 0.005 0.0001"/>
         <body pos="0 0 {box_half[2]}"><freejoint/>
@@ -86,7 +95,7 @@ def resting_height(box_half: tuple, box_mass: float, box_friction: float, timest
                 friction="{box_friction} 0.005 0.0001"/></body></worldbody></mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
-    for _ in range(int(round(1.0 / timestep))):
+    for _ in range(int(round(2.0 / timestep))):
         mujoco.mj_step(m, d)
     return float(d.qpos[2])
 
@@ -108,6 +117,8 @@ def apply(spec: mujoco.MjSpec, scene: Scene, box_pos: np.ndarray, box_mass: floa
     for name in ("box", "table", "pusher", "pusher_b"):  # MuJoCo takes the larger friction
         g = spec.geom(name)
         g.friction = [box_friction, g.friction[1], g.friction[2]]
+    if scene.fence:  # the pusher stands on the table too: it cannot pass under the box
+        spec.geom("table").conaffinity = 3
     if not scene.fence:
         return
     u = (np.asarray(x_goal, float) - np.asarray(x_start, float))[:2]
@@ -150,7 +161,9 @@ class SceneFields:
     def box_z(self) -> float:
         """m, the box centre's resting height (its start)."""
         s = self.scene_spec
-        return resting_height(tuple(s.box_half), float(s.box_mass), float(s.box_friction), self.timestep)
+        return resting_height(tuple(s.box_half), float(s.box_mass), float(s.box_friction), self.timestep,
+                              self.solver.capitalize() if self.solver == "newton" else self.solver.upper(),
+                              self.iterations, self.ls_iterations, self.tolerance, self.cone)
 
     @property
     def box_ahead(self) -> float:

@@ -1,0 +1,193 @@
+"""Writes the README's result tables from the result files, so text and program agree.
+
+    python -m benchmarks.readme_tables          # rewrite the tables in README.md
+    python -m benchmarks.readme_tables --check  # exit 1 if README.md is not up to date
+
+A table sits between `<!-- table:NAME -->` and `<!-- /table -->`; NAME is a function below.
+Its inputs: benchmarks/results/probe_scene*.json (`python -m benchmarks.probe_scene [--grid]`)
+and benchmarks/results/pushing/*/ (`python -m benchmarks.pushing_results`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import collections
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RES = ROOT / "benchmarks" / "results"
+PUSH = RES / "pushing"
+README = ROOT / "README.md"
+
+
+def _load(path: Path):
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _md(head: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _m(d: dict, k: str) -> float:
+    return float(np.mean(d[k]))
+
+
+def scene_choice() -> str:
+    """Hand-made policies under the paper's cost, per scene (probe_scene.json)."""
+    data = _load(RES / "probe_scene.json")
+    rows = []
+    for s in data:
+        name = s["physics"]["scene"]
+        pol = s["policies"]
+        demos = [v for k, v in pol.items() if k.startswith("demo_")]
+        cands = [("demonstrations (mean of 5)", {k: np.mean([d[k] for d in demos]) for k in demos[0]})]
+        cands += [(f"ramp {k[5:]} m/s", v) for k, v in pol.items() if k.startswith("ramp_")]
+        for label, r in cands:
+            rows.append([name, label, f"{r['acc']:.2g}", f"{r['gain']:.2g}", f"{r['ext']:.2g}", f"{r['vel']:.2g}",
+                         f"{r['phi']:.2g}", f"**{r['total']:.3g}**", f"{r['window_err']:.4f}", f"{r['peak_v2']:.3f}",
+                         f"{r['lag_after_contact_m'] * 100:.1f}", f"{r['box_travel']:.3f}"])
+    return _md(["scene", "policy", "w_acc Σ‖ẍ‖", "w_gain Σλ", "w_ext Σ‖f‖", "w_vel Σg", "φ", "total",
+                "window \\|v₂ − 0.1\\| [m/s]", "peak v₂ [m/s]", "lag at contact [cm]", "box travel [m]"], rows)
+
+
+def scene_grid() -> str:
+    """Box mass x friction around the edge scene: is the cost still what the paper says?"""
+    data = _load(RES / "probe_scene_grid.json")
+    rows = []
+    for s in data:
+        p, pol = s["physics"], s["policies"]
+        demos = [v for k, v in pol.items() if k.startswith("demo_")]
+        d = {k: np.mean([x[k] for x in demos]) for k in demos[0]}
+        ramps = {k: v["total"] for k, v in pol.items() if k.startswith("ramp_")}
+        vel_first = all(x["vel"] > max(x["acc"], x["gain"], x["ext"]) for x in demos)
+        ramp_best = ramps["ramp_0.1"] < min(d["total"], *(v for k, v in ramps.items() if k != "ramp_0.1"))
+        load = p["box_mass"] * p["box_friction"] * 9.81
+        rows.append([p["box_mass"], p["box_friction"], f"{load:.1f}", f"{d['ext'] / d['vel']:.2f}",
+                     "yes" if vel_first else "no", "yes" if ramp_best else "no", f"{d['lag_after_contact_m'] * 100:.1f}"])
+    return _md(["box mass [kg]", "friction", "μ m g [N]", "demo: w_ext term / w_vel term",
+                "w_vel term largest", "0.1 m/s ramp cheapest", "demo lag at contact [cm]"], rows)
+
+
+RUN_LABEL = {"push_mjx": "MJX", "push_native": "native", "push_arm_native": "arm, native",
+             "push_cube_native": "cube scene, native"}
+
+
+def claims() -> str:
+    """The paper's claims checked on each pushing run (metrics.json 'claims')."""
+    runs = [(k, _load(PUSH / k / "metrics.json")) for k in RUN_LABEL]
+    runs = [(k, m) for k, m in runs if m is not None]
+    head = ["paper's statement (checked as)"] + [RUN_LABEL[k] for k, _ in runs]
+    rows = []
+    for i, c in enumerate(runs[0][1]["claims"]):
+        rows.append([c["claim"]] + [f"{'**pass**' if m['claims'][i]['pass'] else 'fail'}: {m['claims'][i]['measured']}"
+                                    for _, m in runs])
+    return _md(head, rows)
+
+
+def phases() -> str:
+    """Initial vs learned, mean over random seeds, by phase (metrics.json)."""
+    rows = []
+    for k, label in RUN_LABEL.items():
+        m = _load(PUSH / k / "metrics.json")
+        if m is None:
+            continue
+        i, f = m["initial"], m["final"]
+        w = m["target_window_s"]
+        cells = [label, f"{_m(i, 'cost'):.3g} → {_m(f, 'cost'):.3g}",
+                 f"{_m(i, 'window_speed_err'):.4f} → {_m(f, 'window_speed_err'):.4f}",
+                 f"{_m(i, 'peak_v2'):.3f} → {_m(f, 'peak_v2'):.3f}"]
+        for ph in ("window", "after", "whole"):
+            cells.append(f"{_m(i, ph + '_f_ext_mean'):.2f} → {_m(f, ph + '_f_ext_mean'):.2f}")
+        if "window_tau_ext_mean" in i:
+            cells.append(f"{_m(i, 'whole_tau_ext_mean'):.2f} → {_m(f, 'whole_tau_ext_mean'):.2f}")
+        else:
+            cells.append("")
+        cells.append(f"{_m(i, 'window_k_eig_max_mean'):.0f} → {_m(f, 'window_k_eig_max_mean'):.0f}")
+        cells.append(", ".join(f"{v:.2f}" for v in f["box_travel"]))
+        cells.append(f"{max(f['box_vs_demo']) * 100:.1f}")
+        cells.append(f"{m['timing_s']['total_s']:.0f}")
+        rows.append(cells)
+    return _md(["run", "cost S(τ₀)", f"window [{w[0]:.2f}, {w[1]:.3f}] s: \\|v₂ − 0.1\\| [m/s]", "peak v₂ [m/s]",
+                "‖f_ext‖ window [N]", "‖f_ext‖ after [N]", "‖f_ext‖ whole [N]", "‖T_ext‖ whole [N m]",
+                "largest K eigenvalue in window [N/m]", "box travel per random seed [m]",
+                "box vs demonstration, worst [cm]", "run time [s]"], rows)
+
+
+def no_bypass() -> str:
+    """The 64-learner native sweep: does any learner stop pushing the box?"""
+    s = _load(PUSH / "sweep_no_bypass" / "summary.json")
+    rows = []
+    for t in sorted(s["settings"], key=lambda t: t["swept"]["xi_x"]):
+        n = len(t["seeds"])
+        rows.append([t["swept"]["xi_x"], n, f"{t['n_box_short']} of {n}", f"{t['box_dist_max'] * 100:.1f}",
+                     f"{t['window_speed_err_initial']:.4f} → {t['window_speed_err_mean']:.4f}",
+                     f"{t['cost_mean']:.3g} ± {t['cost_ci95']:.2g}", f"{t['improvement_mean']:.2f}×"])
+    return _md(["ξ_x [m]", "learners", "leave the box > 10 cm short", "box from its goal, worst [cm]",
+                "window \\|v₂ − 0.1\\| [m/s]", "final cost (95 % CI)", "cost ratio"], rows) + (
+        f"\n\n{s['n_learners']} learners, {s['timing_s']['total_s']:.0f} s in all.")
+
+
+def sensitivity() -> str:
+    """Window error against rollouts, xi_x and h_lambda (mean over the random seeds; results.csv)."""
+    path = PUSH / "sweep_sensitivity" / "results.csv"
+    if not path.exists():
+        return "(no results: python -m benchmarks.pushing_results --only sweep_sensitivity)"
+    by = collections.defaultdict(lambda: collections.defaultdict(list))
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            err = float(r["window_speed_err"]) / float(r["in_window"])
+            by[(float(r["xi_x"]), float(r["h_lambda"]))][int(r["rollouts"])].append((err, float(r["cost"])))
+    marks = (0, 150, 300, 500, 1000)
+    rows = []
+    for (xi, hl), d in sorted(by.items()):
+        cells = [xi, f"{hl:g}"]
+        for mk in marks:
+            near = min(d, key=lambda r: abs(r - mk))
+            e = np.mean([v[0] for v in d[near]])
+            cells.append(f"{e:.4f}")
+        c0 = np.mean([v[1] for v in d[0]]) if 0 in d else np.nan
+        c1 = np.mean([v[1] for v in d[max(d)]])
+        cells.append(f"{c0 / c1:.2f}×")
+        rows.append(cells)
+    return _md(["ξ_x [m]", "h_λ"] + [f"{m} rollouts" for m in marks] + ["cost ratio at the end"], rows)
+
+
+TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity)}
+BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
+
+
+def render(text: str) -> str:
+    def sub(m):
+        name = m.group(2)
+        if name not in TABLES:
+            raise KeyError(f"README: unknown table {name!r}; known: {sorted(TABLES)}")
+        return m.group(1) + TABLES[name]() + "\n" + m.group(4)
+
+    return BLOCK.sub(sub, text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="only check that README.md is up to date")
+    args = ap.parse_args(argv)
+    text = README.read_text()
+    new = render(text)
+    if args.check:
+        if new != text:
+            print("README.md tables are stale: run python -m benchmarks.readme_tables", file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
