@@ -831,6 +831,9 @@ def main(argv=None) -> int:
     p.add_argument("--variants", nargs="+", default=None, choices=sorted(VARIANTS))
     p.add_argument("--warp-variants", nargs="+", default=None, choices=sorted(VARIANTS),
                    help="variants of the warp / mjxwarp parts (default: --variants)")
+    p.add_argument("--mjxwarp-variants", nargs="+", default=None, choices=sorted(VARIANTS),
+                   help="variants of the mjxwarp part (default: --warp-variants)")
+    p.add_argument("--mjxwarp-batches", type=int, nargs="+", default=None)
     p.add_argument("--batches", type=int, nargs="+", default=None)
     p.add_argument("--warp-batches", type=int, nargs="+", default=None)
     p.add_argument("--duration", type=float, default=None, help="s simulated per timed throughput call")
@@ -883,7 +886,8 @@ def main(argv=None) -> int:
     if need_refs:
         t = time.perf_counter()
         cfg10, basis10, _, theta10, _ = setups["acc"]
-        refs = Refs(rec, cfg10, basis10, theta10, sorted(set(variants) | set(wvariants), key=list(VARIANTS).index),
+        allv = set(variants) | set(wvariants) | set(args.mjxwarp_variants or [])
+        refs = Refs(rec, cfg10, basis10, theta10, sorted(allv, key=list(VARIANTS).index),
                     native_too="warp" in args.parts)
         log(f"MuJoCo C references: {time.perf_counter() - t:.1f} s")
     if {"mjx", "acc"} & set(args.parts):
@@ -896,7 +900,8 @@ def main(argv=None) -> int:
 
             if not mjxw.WARP_INSTALLED:
                 raise ImportError("warp-lang not importable")
-            run_mjx(rec, args, "warp", wvariants, wbatches, budget, refs, setups)
+            run_mjx(rec, args, "warp", args.mjxwarp_variants or wvariants, args.mjxwarp_batches or wbatches,
+                    budget, refs, setups)
         except Exception as e:  # noqa: BLE001
             rec.add(kind="error", where="mjxwarp", error=f"{type(e).__name__}: {e}",
                     trace=traceback.format_exc()[-3000:])

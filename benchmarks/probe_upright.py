@@ -63,7 +63,7 @@ def main(argv=None):
                 finals[(joint, variant, xi)] = (np.array([c for c, _ in poses]), np.degrees([y for _, y in poses]), c0)
                 speed[(joint, variant, xi)] = states.shape[0] * states.shape[1] / dt
                 # box x2 per control step and mean |f_ext| while pushing (1.5-4.5 s)
-                x2 = native.box_centres(m, states, pcfg.n_substeps)[..., 1]
+                x2 = pushing.box_centres(m, states, pcfg.n_substeps)[..., 1]
                 f = sim.trajectories(states, s.x_d, s.k, s.kappa_v)[2]
                 push = slice(int(1.5 / pcfg.dt), int(4.5 / pcfg.dt))
                 traces[(joint, variant, xi)] = (x2, np.linalg.norm(f[:, push], axis=-1).mean(axis=1))

@@ -85,10 +85,14 @@ def claims() -> str:
     runs = [(k, _load(PUSH / k / "metrics.json")) for k in RUN_LABEL]
     runs = [(k, m) for k, m in runs if m is not None]
     head = ["paper's statement (checked as)"] + [RUN_LABEL[k] for k, _ in runs]
+    texts = list(dict.fromkeys(c["claim"] for _, m in runs for c in m["claims"]))
     rows = []
-    for i, c in enumerate(runs[0][1]["claims"]):
-        rows.append([c["claim"]] + [f"{'**pass**' if m['claims'][i]['pass'] else 'fail'}: {m['claims'][i]['measured']}"
-                                    for _, m in runs])
+    for text in texts:
+        cells = [text]
+        for _, m in runs:
+            c = next((c for c in m["claims"] if c["claim"] == text), None)
+            cells.append("—" if c is None else f"{'**pass**' if c['pass'] else 'fail'}: {c['measured']}")
+        rows.append(cells)
     return _md(head, rows)
 
 
@@ -160,7 +164,19 @@ def sensitivity() -> str:
     return _md(["ξ_x [m]", "h_λ"] + [f"{m} rollouts" for m in marks] + ["cost ratio at the end"], rows)
 
 
-TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity)}
+def warm_start() -> str:
+    """Cold against warm process start (benchmarks/results/warm_start.json)."""
+    d = _load(RES / "warm_start.json")
+    if d is None:
+        return "(no results: python -m benchmarks.bench_warm_start)"
+    rows = [[r["backend"], f"{r['cold']['first_call_s']:.1f}", f"{r['warm']['first_call_s']:.1f}",
+             f"{r['first_update_ratio']:.1f}×", f"{r['cold']['wall_s']:.1f}", f"{r['warm']['wall_s']:.1f}"]
+            for r in d["runs"]]
+    return _md(["backend", "first update incl. compile, cold [s]", "warm [s]", "ratio", "process wall, cold [s]",
+                "warm [s]"], rows) + f"\n\n{d['date']}, {d['cpus']} CPUs, {d['rollouts']} rollouts, 2 random seeds."
+
+
+TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 

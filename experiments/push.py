@@ -1,10 +1,12 @@
 """`saphari-jax push`: the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4).
 
-Per seed: a synthetic demonstration made without the box initialises the CDMP (p = 10
-Gaussians, Sigma^T = 0.3 s^2 over 10 s, kappa = 400 N/m); C-PI2 then learns attractors
-and full stiffness from 150 rollouts (K = 10, sigma = 5 reused, decay 0.99,
-xi_x = 0.01 m, stiffness noise 2 %) under the cost of eqs. (22)-(24). All seeds run
-side by side as one batched call per update.
+Per random seed: a synthetic demonstration made without the box initialises the CDMP
+(p = 10 Gaussians, Sigma^T = 0.3 s^2 over 10 s, kappa = 400 N/m); C-PI2 then learns
+attractors and full stiffness (K = 10, sigma = 5 reused, decay 0.99, stiffness noise 2 %)
+under the cost of eqs. (22)-(24). The paper's xi_x = 0.01 m and 150 rollouts do not reach
+its Fig. 3 here; the defaults (xi_x = 0.04 m, 1000 rollouts) are chosen by measurement
+(README, "Where the limit lies"). All random seeds run side by side as one batched call
+per update; `experiments.report` checks the paper's claims on the result.
 """
 
 from __future__ import annotations

@@ -95,6 +95,13 @@ def claims(init: dict, final: dict, cost0, cost1) -> list[dict]:
                   f"while every learned policy leaves the box within {BOX_TOL * 100:.0f} cm of the demonstration's)",
          "measured": f"{f0:.2f} -> {f1:.2f} N; box vs demonstration: max {np.max(box) * 100:.1f} cm",
          "pass": bool(f1 < f0 and np.all(box <= BOX_TOL))},
+    ]
+    if "whole_tau_ext_mean" in init:  # the arm: T_ext of eq. (22), the joint-torque estimate
+        t0, t1 = np.mean(init["whole_tau_ext_mean"]), np.mean(final["whole_tau_ext_mean"])
+        rows.append({"claim": "Fig. 4 (arm): the estimated external joint torques |T_ext| are reduced (mean over "
+                              "the rollout)",
+                     "measured": f"{t0:.2f} -> {t1:.2f} N m", "pass": bool(t1 < t0)})
+    rows += [
         {"claim": "C-PI2 lowers the cost for every random seed (learning curve)",
          "measured": "cost ratio initial/final per random seed: " + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
          "pass": bool(np.all(c1 < c0))},

@@ -445,11 +445,14 @@ def _others_label(vals: dict, varying: list[str], skip: str) -> str:
     return ", ".join(f"{k}={vals[k]}" for k in varying if k != skip) or "mean over seeds"
 
 
-def plot(out, cfg: SweepConfig, rows, table, axis: str) -> None:
-    import matplotlib
+def _log_worthy(values) -> bool:
+    """A log axis only where the positive values span a decade or more."""
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    return v.size > 0 and v.min() > 0 and v.max() / v.min() >= 10
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def plot(out, cfg: SweepConfig, rows, table, axis: str) -> None:
+    from matplotlib.figure import Figure
 
     varying = [k for k in SWEEPABLE if len({json.dumps(t["values"][k]) for t in table}) > 1]
     levels = sorted({t["values"][axis] for t in table})
@@ -457,75 +460,80 @@ def plot(out, cfg: SweepConfig, rows, table, axis: str) -> None:
     by_setting: dict[int, np.ndarray] = {}
     rolls = np.zeros(n_tells)
     seeds = list(cfg.seed_list())
+    n = len(seeds)
     for t in table:
-        by_setting[t["setting"]] = np.full((len(seeds), n_tells), np.nan)
+        by_setting[t["setting"]] = np.full((n, n_tells), np.nan)
     for r in rows:
         by_setting[r["setting"]][seeds.index(r["seed"]), r["tell"] - 1] = r["cost"]
         rolls[r["tell"] - 1] = r["rollouts"]
-    positive = all(r["cost"] > 0 for r in rows if np.isfinite(r["cost"]))
+    log_cost = _log_worthy([r["cost"] for r in rows])
     others = sorted({_others_label(t["values"], varying, axis) for t in table})
     colour = {o: f"C{i % 10}" for i, o in enumerate(others)}
+    seeds_txt = "1 random seed (no band)" if n == 1 else f"mean, band: min-max over {n} random seeds"
 
     ncol = min(len(levels), 3)
     nrow = math.ceil(len(levels) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False, sharey=True)
+    fig = Figure(figsize=(4.2 * ncol, 3.3 * nrow))
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharey=True)
     for ax, lev in zip(axes.ravel(), levels):
         for t in table:
             if t["values"][axis] != lev:
                 continue
             c = by_setting[t["setting"]]
             o = _others_label(t["values"], varying, axis)
-            mean = np.nanmean(c, axis=0)
-            lo, hi = np.nanmin(c, axis=0), np.nanmax(c, axis=0)
-            ax.plot(rolls, mean, "-", color=colour[o], lw=1.5, label=o)
-            ax.fill_between(rolls, lo, hi, color=colour[o], alpha=0.2)
+            ax.plot(rolls, np.nanmean(c, axis=0), "-", color=colour[o], lw=1.5, label=o)
+            if n > 1:
+                ax.fill_between(rolls, np.nanmin(c, axis=0), np.nanmax(c, axis=0), color=colour[o], alpha=0.2)
         ax.set(title=f"{axis} = {lev}", xlabel="rollouts")
-        if positive:
+        if log_cost:
             ax.set_yscale("log")
     for ax in axes.ravel()[len(levels):]:
         ax.set_visible(False)
-    axes[0, 0].set_ylabel("cost of the noise-free policy")
-    axes[0, 0].legend(fontsize=7, title=f"mean, band: min-max over {len(seeds)} seeds", title_fontsize=7)
+    axes[0, 0].set_ylabel("cost S(τ₀) of the noise-free policy")
+    axes[0, 0].legend(fontsize=7, title=seeds_txt, title_fontsize=7)
     fig.suptitle("C-PI² sweep on pushing: learning curves")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "learning_curves.png"), dpi=110)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for o in others:
         ts = sorted((t for t in table if _others_label(t["values"], varying, axis) == o),
                     key=lambda t: t["values"][axis])
         x = np.asarray([t["values"][axis] for t in ts], float)
         m = np.asarray([t["cost_mean"] for t in ts])
-        ci = np.nan_to_num(np.asarray([t["cost_ci95"] for t in ts]))
         ax.plot(x, m, "o-", color=colour[o], label=o)
-        ax.fill_between(x, m - ci, m + ci, color=colour[o], alpha=0.2)
+        if n > 1:
+            ci = np.asarray([t["cost_ci95"] for t in ts])
+            ax.fill_between(x, m - ci, m + ci, color=colour[o], alpha=0.2)
         for t in ts:
             ax.scatter([t["values"][axis]] * len(t["final_cost"]), t["final_cost"], s=8,
                        color=colour[o], alpha=0.5)
-    xs = [t["values"][axis] for t in table]
-    if min(xs) > 0 and max(xs) / min(xs) >= 10:
+    if _log_worthy([t["values"][axis] for t in table]):
         ax.set_xscale("log")
-    if positive:
+    if _log_worthy([c for t in table for c in t["final_cost"]]):
         ax.set_yscale("log")
-    ax.set(xlabel=axis, ylabel="final cost (noise-free policy)",
-           title=f"final cost: mean ± 95 % CI over {len(seeds)} seeds")
+    unit = {"xi_x": " [m]", "h_lambda": "", "decay": "", "p_factor": ""}.get(axis, "")
+    what = "1 random seed, no CI" if n == 1 else f"mean ± 95 % CI over {n} random seeds"
+    ax.set(xlabel=axis + unit, ylabel="final cost S(τ₀) (noise-free policy)", title=f"final cost: {what}")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(out, "final_cost.png"), dpi=110)
-    plt.close(fig)
 
 
 def print_summary(summary: dict, out: str) -> None:
     b, rob = summary["best"], summary["best_robustness"]
     t = summary["timing_s"]
+    n = summary["n_seeds"]
+    spread = (f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over random seeds, "
+              f"worst random seed {rob['worst_seed_cost']:.4g}, rank per random seed {rob['rank_per_seed']}"
+              if n > 1 else "(1 random seed: no spread)")
     print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "
-          f"{summary['n_seeds']} seeds) on {summary['devices']['n_devices']} "
+          f"{n} random seed{'s' if n != 1 else ''}) on {summary['devices']['n_devices']} "
           f"{summary['devices']['backend']} device(s), {t['total_s']:.0f} s total")
-    print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} "
-          f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over seeds, "
-          f"worst seed {rob['worst_seed_cost']:.4g}, rank per seed {rob['rank_per_seed']}, "
-          f"improvement {b['improvement_mean']:.2f}x; the box ends {b['box_dist_mean']:.3f} m from its "
-          f"goal on average (demonstration: about 0.02 m)")
+    print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} {spread}, "
+          f"improvement {b['improvement_mean']:.2f}x; window |v - v_target| {b['window_speed_err_initial']:.4f} -> "
+          f"{b['window_speed_err_mean']:.4f} m/s; the box ends {b['box_dist_mean']:.3f} m from its goal on average, "
+          f"{b['n_box_short']} learner(s) more than {BOX_SHORT} m short")
     r = summary["most_robust_worst_case"]
-    print(f"lowest worst-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")
+    print(f"lowest worst-random-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")

@@ -1,7 +1,11 @@
 """saphari_jax: DS modulation, correlated DMPs and C-PI2 in JAX + MuJoCo MJX.
 
 The functional API, re-exported here; see each function's docstring for shapes and units.
+The maths and the engine are pure JAX; the MuJoCo parts (`envs`, `native`, `native_arm`,
+`checkpoint`) load when first used, so `import saphari_jax` imports neither MuJoCo nor MJX.
 """
+
+import importlib
 
 from saphari_jax.basis import Basis, canonical_phase, make_basis, phase_to_time
 from saphari_jax.cdmp import (CDMPParams, cdmp_policy, command, command_eq6, desired_path,
@@ -11,8 +15,7 @@ from saphari_jax.costs import (PushingWeights, path_cost, pushing_cost, pushing_
 from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper, probabilities,
                               temporal_weights, validate_hyper)
 from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
-from saphari_jax import (basis, cdmp, checkpoint, costs, cpi2 as cpi2_module, demos, envs, learn,
-                         modulation, native, native_arm, noise, rollout as rollout_module)
+from saphari_jax import basis, cdmp, costs, demos, learn, modulation, noise
 from saphari_jax.modulation import (Obstacle, PointCloud, ellipsoid, gamma_params, integrate,
                                     modulated_velocity, modulation_matrix, optimal_velocity,
                                     point_cloud, quadratic_lyapunov, solve_lyapunov, sphere)
@@ -20,6 +23,17 @@ from saphari_jax.learn import UpdateInfo, make_update, policy_cost
 from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
 from saphari_jax.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, Trace,
                                  batched_rollout, rollout)
+
+cpi2_module = importlib.import_module("saphari_jax.cpi2")  # the module (`cpi2` is the learner)
+rollout_module = importlib.import_module("saphari_jax.rollout")  # the module (`rollout` is the function)
+_LAZY = ("checkpoint", "envs", "native", "native_arm")  # submodules that import MuJoCo or NumPy I/O
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return importlib.import_module(f"saphari_jax.{name}")
+    raise AttributeError(f"module 'saphari_jax' has no attribute {name!r}")
+
 
 __all__ = [
     # submodules (one idea each; listed so the API reference documents them)

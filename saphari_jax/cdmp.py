@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from saphari_jax.basis import Basis
-from saphari_jax.rollout import Action, Obs, Policy
+from saphari_jax.types import Action, Obs, Policy
 
 
 class CDMPParams(NamedTuple):

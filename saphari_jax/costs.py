@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saphari_jax.rollout import Action, Cost, Obs
+from saphari_jax.types import Action, Cost, Obs
 
 
 def path_cost(q: jax.Array, ctrl: jax.Array, phi: jax.Array) -> jax.Array:

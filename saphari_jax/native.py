@@ -45,7 +45,7 @@ from saphari_jax.cpi2 import CPI2, CPI2State
 from saphari_jax.envs import pushing
 from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.learn import tell_batch, total_cost, with_mean_policy
-from saphari_jax.rollout import Action, Cost, Obs, Policy, RolloutResult, Trace
+from saphari_jax.types import Action, Cost, Obs, Policy, RolloutResult, Trace
 
 NU = 12  # actuators of the native model (module docstring)
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
@@ -129,12 +129,6 @@ def _schedule_fn(policy: Policy, n_steps: int, controls: Callable, x0, dtype) ->
     return one
 
 
-def box_centres(m: mujoco.MjModel, states: np.ndarray, n_sub: int) -> np.ndarray:
-    """(B, N, 3) m: the box centre at the end of each control step, from recorded states."""
-    idx, offset = pushing.box_centre_map(m)
-    return offset + states[:, n_sub - 1::n_sub, 1 + idx]  # state columns: time, then qpos
-
-
 def _check(feedback, asym) -> None:
     if np.any(np.asarray(feedback)):
         raise NativeBackendError(
@@ -204,7 +198,7 @@ class NativePushing:
     def observations(self, states: np.ndarray, sens, sched: "Schedule") -> dict:
         """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
         x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
-        return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": box_centres(self.model, states, self.n_sub)}
+        return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": pushing.box_centres(self.model, states, self.n_sub)}
 
     def trajectories(self, states: np.ndarray, sched_x_d, sched_k, sched_kv):
         """Per control step x (B, N+1, 3), xd (B, N+1, 3) and f_ext (B, N, 3) (float64 NumPy)."""

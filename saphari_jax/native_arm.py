@@ -29,7 +29,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from saphari_jax.envs import arm
-from saphari_jax.native import box_centres
+from saphari_jax.envs.pushing import box_centres
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
 

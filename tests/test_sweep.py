@@ -2,6 +2,7 @@
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -89,7 +90,9 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
     for extra in ((), ("--resume",)):
         rc, err = _run_main(tmp_path, capsys, TINY, *extra)
         assert rc == 2 and "another run" in err, err
-    mine = sweep.SweepConfig.from_dict(TINY).validate().hash_dict()
+    cfg = sweep.SweepConfig.from_dict(TINY).validate()
+    resolved = dataclasses.replace(cfg, base={**cfg.base, "backend": push.resolve_backend(cfg.base.get("backend", "auto"))})
+    mine = resolved.hash_dict()  # a run hashes the backend it runs on ("auto" resolved)
     checkpoint.save(str(out / runner.CKPT), {"a": np.zeros(2)},
                     meta={"config_hash": runner.config_hash(mine), "n_done": 1, "rows": []})
     rc, err = _run_main(tmp_path, capsys, TINY)  # our own checkpoint, but no --resume

@@ -80,7 +80,7 @@ from mujoco.mjx._src import solver as mjx_solver
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.envs._validate import FieldChecker
-from saphari_jax.rollout import Action, Env
+from saphari_jax.types import Action, Env
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper

@@ -32,7 +32,7 @@ from saphari_jax._mjx import mjx
 
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs._validate import FieldChecker
-from saphari_jax.rollout import Action, Env, Obs
+from saphari_jax.types import Action, Env, Obs
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
@@ -216,6 +216,12 @@ def box_pose(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, float]:
         return offset + qpos[idx], float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
     w, x, y, z = qpos[idx[0] + 3:idx[0] + 7]  # free joint: the quaternion follows the centre
     return qpos[idx], float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def box_centres(m: mujoco.MjModel, states: np.ndarray, n_sub: int) -> np.ndarray:
+    """(B, N, 3) m: the box centre at the end of each control step, from recorded states."""
+    idx, offset = box_centre_map(m)
+    return offset + states[:, n_sub - 1::n_sub, 1 + idx]  # state columns: time, then qpos
 
 
 def pusher_indices(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:

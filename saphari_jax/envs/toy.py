@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from saphari_jax.costs import safe_norm
-from saphari_jax.rollout import Action, Cost, Env, Obs
+from saphari_jax.types import Action, Cost, Env, Obs
 
 X_START = (0.0, 0.0)  # m
 X_GOAL = (1.0, 0.0)  # m

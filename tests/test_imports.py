@@ -1,0 +1,68 @@
+"""The package's layers: no import cycles, pure maths, and a light `import saphari_jax`."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "saphari_jax"
+MATHS = ("basis", "cdmp", "noise", "cpi2", "costs", "modulation", "demos", "types")
+NOT_IN_MATHS = ("saphari_jax.rollout", "saphari_jax.learn", "saphari_jax.native", "saphari_jax.native_arm",
+                "saphari_jax.envs", "saphari_jax.checkpoint", "experiments", "mujoco")
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PKG.parent).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module a file imports (at any depth of the file), as dotted names."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out |= {f"{node.module}.{a.name}" for a in node.names}
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    files = {_module_name(p): p for p in PKG.rglob("*.py")}
+    return {m: {i for i in _imports(p) if i in files and i != m} for m, p in files.items()}
+
+
+def test_no_import_cycles():
+    graph = _graph()
+    graph.pop("saphari_jax", None)  # the package re-exports its modules; they never import it
+    state, cycles = {}, []
+
+    def visit(m, path):
+        state[m] = 1
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == 1:
+                cycles.append(path + [n])
+            elif n not in state:
+                visit(n, path + [n])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert not cycles, cycles
+
+
+def test_maths_imports_no_engine_env_or_io():
+    for name in MATHS:
+        bad = [i for i in _imports(PKG / f"{name}.py") if i.startswith(NOT_IN_MATHS)]
+        assert not bad, (name, bad)
+
+
+def test_import_is_light():
+    code = ("import sys, saphari_jax; bad = [m for m in ('mujoco', 'mujoco.rollout', 'mujoco.mjx') "
+            "if m in sys.modules]; print(bad); assert not bad; assert saphari_jax.cpi2_module.__name__ == "
+            "'saphari_jax.cpi2'; assert saphari_jax.native.__name__ == 'saphari_jax.native'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
