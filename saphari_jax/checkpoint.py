@@ -2,12 +2,16 @@
 
 A checkpoint is written to a temporary file in the same folder and renamed into place,
 so a run killed mid-write leaves either the previous checkpoint or the new one, never a
-torn file. Loading needs a template pytree of the same structure (e.g. a fresh
-`learner.init(...)`) and refuses files whose keys, shapes or dtypes differ.
+torn file; a kill during the write can leave the temporary file (`TMP_PREFIX`*`TMP_SUFFIX`)
+behind, which `remove_orphans` deletes. `read` reads every entry (so a damaged file fails
+its zip checksums there, as a ValueError); loading needs a template pytree of the same
+structure (e.g. a fresh `learner.init(...)`) and refuses files whose keys, shapes or dtypes
+differ.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import tempfile
@@ -15,6 +19,8 @@ from typing import Any
 
 import jax
 import numpy as np
+
+TMP_PREFIX, TMP_SUFFIX = "tmp", ".tmp.npz"  # the temporary file `save` renames into place
 
 
 def _flat(tree) -> dict[str, np.ndarray]:
@@ -28,7 +34,7 @@ def save(path: str, tree: Any, meta: dict | None = None) -> None:
     arrays["__meta__"] = np.frombuffer(json.dumps(meta or {}).encode(), dtype=np.uint8)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp.npz")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=TMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
@@ -41,11 +47,41 @@ def save(path: str, tree: Any, meta: dict | None = None) -> None:
         raise
 
 
+def remove_orphans(folder: str) -> list[str]:
+    """Deletes the temporary files a killed `save` left in `folder`; returns their names."""
+    try:
+        names = [n for n in os.listdir(folder) if fnmatch.fnmatch(n, f"{TMP_PREFIX}*{TMP_SUFFIX}")]
+    except FileNotFoundError:
+        return []
+    for n in names:
+        try:
+            os.remove(os.path.join(folder, n))
+        except FileNotFoundError:  # another process removed it first
+            pass
+    return names
+
+
+def read(path: str) -> tuple[dict[str, np.ndarray], dict]:
+    """Every array of a checkpoint (by tree path) and its meta dict.
+
+    Raises ValueError for anything that is not an intact checkpoint: a truncated or
+    foreign file, a flipped byte (the zip checksum of the entry it lands in), a missing or
+    malformed meta entry.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(data.pop("__meta__")).decode())
+    except Exception as e:  # zipfile, numpy and json each raise their own kinds for a damaged file
+        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint (its meta entry is not an object)")
+    return data, meta
+
+
 def load(path: str, template: Any) -> tuple[Any, dict]:
     """Reads a checkpoint into the structure of `template`; returns (tree, meta)."""
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    meta = json.loads(bytes(data.pop("__meta__")).decode())
+    data, meta = read(path)
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     out = []
     for p, leaf in leaves:
