@@ -46,8 +46,15 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with its errors (a bad flag, a value of the wrong type) as one line on stderr, exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the flags)\n")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     modules = {}
     for name, (modname, help_) in COMMANDS.items():

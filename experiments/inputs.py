@@ -1,0 +1,189 @@
+"""Input checks shared by the experiments: config fields, JSON config files, results folders.
+
+Every refusal is an `InputError` (a ValueError) whose message is one line naming the
+field, the value and what is allowed, e.g. ``total_rollouts = 20.0 is out of range;
+allowed: ...``. `one_line_errors` turns it into the command line's answer: that line on
+stderr and exit code 2. All checks run on the host before any model is built or compiled.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import functools
+import json
+import math
+import os
+import sys
+
+EXIT_REFUSED = 2  # exit code of a refused input (argparse's own)
+MAX_SEED = 10**9  # random seeds stay int32 (the demonstrations draw from 10000 + seed)
+
+
+class InputError(ValueError):
+    """A refused input. `field` names it (None for problems not tied to one field)."""
+
+    def __init__(self, message: str, field: str | None = None):
+        super().__init__(message)
+        self.field = field
+
+
+def short_repr(v, limit: int = 80) -> str:
+    """repr of a value as the user wrote it (tuples as lists), cut to `limit` characters."""
+    r = repr(list(v) if isinstance(v, tuple) else v)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def is_real(v) -> bool:
+    """A finite int or float (bools are not numbers here; NaN and inf are refused)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+class Fields:
+    """Checks the fields of a config object; messages read ``{prefix}{field} = value ...``.
+
+    With `flags` the object is an argparse namespace and fields are named as flags
+    (``--t-final = ...``).
+    """
+
+    def __init__(self, obj, prefix: str = "", flags: bool = False):
+        self.obj, self.prefix, self.flags = obj, prefix, flags
+
+    def refuse(self, name: str, allowed, value=None) -> None:
+        value = getattr(self.obj, name) if value is None else value
+        label = "--" + name.replace("_", "-") if self.flags else name
+        raise InputError(f"{self.prefix}{label} = {short_repr(value)} is out of range; allowed: {allowed}",
+                         field=name)
+
+    def check(self, name: str, ok: bool, allowed) -> None:
+        if not ok:
+            self.refuse(name, allowed)
+
+    def num(self, name: str, lo: float, hi: float, lo_open: bool = False, allowed: str | None = None) -> None:
+        """A finite real number in [lo, hi] ((lo, hi] with lo_open)."""
+        v = getattr(self.obj, name)
+        ok = is_real(v) and (v > lo if lo_open else v >= lo) and v <= hi
+        self.check(name, ok, allowed or f"a number in {'(' if lo_open else '['}{lo}, {hi}]")
+
+    def integer(self, name: str, lo: int, hi: int, allowed: str | None = None) -> None:
+        v = getattr(self.obj, name)
+        self.check(name, is_int(v) and lo <= v <= hi, allowed or f"an int in [{lo}, {hi}]")
+
+    def choice(self, name: str, options) -> None:
+        v = getattr(self.obj, name)
+        self.check(name, isinstance(v, str) and v in options, list(options))
+
+    def flag(self, name: str) -> None:
+        self.check(name, isinstance(getattr(self.obj, name), bool), "true or false")
+
+    def seeds(self, name: str = "seeds") -> None:
+        """A non-empty list of distinct non-negative ints (each one learner's random seed)."""
+        v = getattr(self.obj, name)
+        ok = (isinstance(v, (list, tuple)) and len(v) > 0 and all(is_int(s) and 0 <= s <= MAX_SEED for s in v)
+              and len(set(v)) == len(v))
+        self.check(name, ok, f"a non-empty list of distinct ints in [0, {MAX_SEED}]")
+
+
+def one_line_errors(command: str):
+    """Decorates an experiment's `main(args) -> int`: a ValueError becomes one line on stderr, exit 2.
+
+    Every refusal of a value in this code base is a ValueError naming the value (the
+    experiments' `InputError`, the envs' and the maths' own checks), so none shows a
+    traceback; other exceptions (bugs, a full disk) still do.
+    """
+    def wrap(main):
+        @functools.wraps(main)
+        def run(args) -> int:
+            try:
+                return main(args)
+            except ValueError as e:
+                print(f"saphari-jax {command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+                return EXIT_REFUSED
+        return run
+    return wrap
+
+
+def _json_kind(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), "a number")
+
+
+def read_json_object(path: str, what: str) -> dict:
+    """The JSON object in file `path` (`what` names its fields in the messages)."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"--config {path!r}: cannot read it ({getattr(e, 'strerror', None) or e})",
+                         field="--config") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"--config {path!r} is not valid JSON ({e})", field="--config") from None
+    if not isinstance(d, dict):
+        raise InputError(f"--config {path!r} holds {_json_kind(d)} at the top level; allowed: an object "
+                         f"of {what}", field="--config")
+    return d
+
+
+def object_of(d, what: str, where: str = "") -> None:
+    """Refuses a config `d` that is not a dict (a JSON object)."""
+    if not isinstance(d, dict):
+        raise InputError(f"{where}the config is {_json_kind(d)}; allowed: an object of {what}")
+
+
+def unknown_keys(d: dict, allowed, what: str = "key", where: str = "", hint: str = "") -> None:
+    """Refuses keys of `d` not in `allowed`: ``{where}unknown {what}(s) [...]{hint}; allowed: [...]``."""
+    unknown = sorted(set(d) - set(allowed), key=str)
+    if unknown:
+        raise InputError(f"{where}unknown {what}(s) {unknown}{hint}; allowed: {sorted(allowed)}")
+
+
+def matching(folder: str, patterns) -> list[str]:
+    """Names in `folder` matching any of the glob `patterns` (sorted; [] if no folder)."""
+    try:
+        names = os.listdir(folder)
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    return sorted(n for n in names if any(fnmatch.fnmatch(n, p) for p in patterns))
+
+
+def check_writable(out: str) -> None:
+    """Refuses an `--out` that is not a folder, or a folder (or, not there yet, its parent) we cannot write."""
+    if os.path.lexists(out) and not os.path.isdir(out):
+        raise InputError(f"--out {out!r} exists and is not a folder; allowed: a folder (new or of this run)",
+                         field="--out")
+    probe = os.path.abspath(out)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise InputError(f"--out {out!r} cannot be made: {probe!r} is not a folder", field="--out")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        where = "" if probe == os.path.abspath(out) else f" ({probe!r}, where it would be made)"
+        raise InputError(f"--out {out!r} is not writable{where}", field="--out")
+
+
+def guard_outputs(out: str, outputs, overwrite: bool) -> None:
+    """Refuses a folder holding any of `outputs` (glob patterns) unless `overwrite`; with it, removes them.
+
+    For experiments without a checkpoint (toy, modulation): their outputs are never replaced
+    silently.
+    """
+    check_writable(out)
+    found = matching(out, outputs)
+    if found and not overwrite:
+        raise InputError(f"results folder {out!r} already holds outputs ({', '.join(found[:4])}"
+                         f"{', ...' if len(found) > 4 else ''}); pass --overwrite to replace them or choose "
+                         "another --out", field="--out")
+    remove(out, found)
+
+
+def remove(folder: str, names) -> None:
+    for n in names:
+        try:
+            os.remove(os.path.join(folder, n))
+        except FileNotFoundError:  # another process of a multi-host run removed it first
+            pass
