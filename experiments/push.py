@@ -13,17 +13,22 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
 
 import numpy as np
 
-from experiments import report, runner
+from experiments import inputs, report, runner
 
 
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
 BACKENDS = ("auto", "mjx", "native")
+MAX_ROLLOUTS = 100_000  # per learner
+# what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
+OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png",
+           "ext_force*.png", "ext_torque*.png", "stiffness*.png", runner.CKPT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,13 +75,12 @@ class PushConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PushConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"push config: unknown key(s) {unknown}; allowed: {sorted(names)}")
+        """A config from a dict of field values (e.g. JSON); unknown keys are refused, values by `validate`."""
+        inputs.object_of(d, "PushConfig fields")
+        inputs.unknown_keys(d, [f.name for f in dataclasses.fields(cls)])
         d = dict(d)
-        if "seeds" in d:
-            d["seeds"] = tuple(int(s) for s in d["seeds"])
+        if isinstance(d.get("seeds"), list):
+            d["seeds"] = tuple(d["seeds"])
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -85,42 +89,36 @@ class PushConfig:
         return d
 
     def validate(self) -> "PushConfig":
-        def bad(name, allowed):
-            raise ValueError(f"push config: {name}={getattr(self, name)!r} out of range; allowed: {allowed}")
-
-        if len(self.seeds) < 1:
-            bad("seeds", "a non-empty list of ints")
-        if not (isinstance(self.n_rollouts, int) and self.n_rollouts >= 2):
-            bad("n_rollouts", "an int >= 2")
-        if not (isinstance(self.n_reuse, int) and 0 <= self.n_reuse <= self.n_rollouts // 2):
-            bad("n_reuse", f"an int in [0, n_rollouts/2 = {self.n_rollouts // 2}]")
-        new = self.n_rollouts - self.n_reuse
-        if (self.total_rollouts < self.n_rollouts or (self.total_rollouts - self.n_rollouts) % new
-                or self.n_rollouts % new):
-            bad("total_rollouts", f"K + k (K - sigma) >= K = {self.n_rollouts}, with K a multiple of K - sigma = {new}")
+        """Checks every field (host only, nothing built); raises `inputs.InputError` naming the first bad one."""
+        f = inputs.Fields(self)
+        f.seeds("seeds")
+        f.integer("n_rollouts", 2, MAX_ROLLOUTS)
+        k = self.n_rollouts
+        reuse = [s for s in range(k // 2 + 1) if k % (k - s) == 0]  # K - sigma must divide K
+        f.check("n_reuse", inputs.is_int(self.n_reuse) and self.n_reuse in reuse,
+                f"an int sigma <= K/2 with K - sigma dividing K = {k}: one of {reuse}")
+        new = k - self.n_reuse
+        t = self.total_rollouts
+        f.check("total_rollouts", inputs.is_int(t) and k <= t <= MAX_ROLLOUTS and (t - k) % new == 0,
+                f"an int K + k (K - sigma) >= {k} (K = {k}, sigma = {self.n_reuse}, k = 0, 1, ...), "
+                f"at most {MAX_ROLLOUTS}")
         for name, lo, hi in (("xi_x", 0, 1), ("p_factor", 0, 1), ("decay", 1e-9, 1), ("h_lambda", 1e-9, 1e3),
                              ("basis_variance", 1e-6, 100), ("kappa_init", 0, 1e5), ("kappa_v", 0, 1e4),
                              ("demo_t_start", 0, 100), ("demo_t_move", 1e-3, 100), ("v_target", 0, 10)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and lo <= v <= hi):
-                bad(name, f"a number in [{lo}, {hi}]")
+            f.num(name, lo, hi)
         for name in ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                bad(name, "a finite number >= 0")
-        if self.target not in ("window", "short_of_goal"):
-            bad("target", ["window", "short_of_goal"])
-        if self.noise_model not in ("psd", "sym_proj"):
-            bad("noise_model", ["psd", "sym_proj"])
-        if not (isinstance(self.n_basis, int) and self.n_basis >= 3):
-            bad("n_basis", "an int >= 3")
-        if self.robot not in ROBOTS:
-            bad("robot", sorted(ROBOTS))
-        if self.backend not in BACKENDS:
-            bad("backend", list(BACKENDS))
+            f.num(name, 0, math.inf, allowed="a finite number >= 0")
+        f.choice("target", ("window", "short_of_goal"))
+        f.choice("noise_model", ("psd", "sym_proj"))
+        f.flag("per_step_noise")
+        f.integer("n_basis", 3, 1000)
+        f.choice("robot", sorted(ROBOTS))
+        f.choice("backend", BACKENDS)
+        f.check("physics", isinstance(self.physics, dict), "an object of PushingConfig (pusher) or ArmConfig "
+                "(arm) fields")
         if self.backend == "native" and self.physics.get("controller", "actuators") != "actuators":
-            raise ValueError(f"push config: physics.controller={self.physics['controller']!r} cannot run on "
-                             "backend 'native'; allowed there: 'actuators' (the impedance inside MuJoCo)")
+            f.refuse("physics.controller", "'actuators' on backend 'native' (the impedance inside MuJoCo; "
+                     "'projected' needs backend mjx)", value=self.physics["controller"])
         self.physics_config()  # validates the physics overrides
         return self
 
@@ -131,17 +129,21 @@ class PushConfig:
         return importlib.import_module(f"saphari_jax.envs.{ROBOTS[self.robot]}")
 
     def physics_config(self):
+        """The robot's env config (`PushingConfig` or `ArmConfig`) with `physics` applied, validated."""
         mod = self.env_module()
         cls = mod.PushingConfig if self.robot == "pusher" else mod.ArmConfig
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(self.physics) - names)
-        if unknown:
-            raise ValueError(f"push config: unknown physics key(s) {unknown} for robot "
-                             f"{self.robot!r}; allowed: {sorted(names)}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        inputs.unknown_keys(self.physics, fields, what="physics key", hint=f" for robot {self.robot!r}")
         physics = dict(self.physics)
+        for name, v in physics.items():  # names: the env's own checks compare them with a dict's keys
+            if isinstance(fields[name].default, str) and not isinstance(v, str):
+                inputs.Fields(self).refuse(f"physics.{name}", f"a string, e.g. {fields[name].default!r}", value=v)
         if self.robot == "arm" and "controller" not in physics and resolve_backend(self.backend) == "native":
             physics.setdefault("controller", "actuators")  # the only arm controller native runs
-        return cls(**physics).validate()
+        try:
+            return cls(**physics).validate()
+        except ValueError as e:  # the env's "PushingConfig.box_mass = ..." reads "physics.box_mass = ..." here
+            raise inputs.InputError(str(e).replace(f"{cls.__name__}.", "physics.", 1)) from None
 
     @property
     def n_tells(self) -> int:
@@ -166,7 +168,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/push", help="results folder (default: %(default)s)")
     p.add_argument("--config", help="JSON file of PushConfig fields overriding the embedded defaults")
     p.add_argument("--seeds", type=int, nargs="+", help="random seeds (one learner each)")
-    p.add_argument("--rollouts", type=int, help="total rollouts per learner (default 150)")
+    p.add_argument("--rollouts", type=int, help=f"total rollouts per learner, K + k (K - sigma), at most "
+                   f"{MAX_ROLLOUTS} (default {PushConfig.total_rollouts})")
     p.add_argument("--noise-model", choices=["psd", "sym_proj"])
     p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
     p.add_argument("--backend", choices=list(BACKENDS),
@@ -182,35 +185,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "2 kg cube, for comparison); README, 'The pushing scene'")
     p.add_argument("--precision", choices=["float32", "float64"],
                    help="MJX precision (physics.precision; default float64, the native backend is always float64)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness for each random seed")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
 
 
+def add_folder_arguments(p: argparse.ArgumentParser) -> None:
+    """--resume and --overwrite (one or the other): what a run may do with a folder holding outputs."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true",
+                   help="continue the run whose checkpoint is in --out (a finished one prints its results)")
+    g.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run in --out (without it or --resume, a folder "
+                        "holding any is refused)")
+
+
+# command-line flag -> config field; None values (flag not given) leave the config's value
+FLAGS = {"seeds": "seeds", "rollouts": "total_rollouts", "noise_model": "noise_model", "robot": "robot",
+         "backend": "backend", "w_obj": "w_obj"}
+PHYSICS_FLAGS = ("box_joint", "precision", "scene")  # flags that set a physics field of the same name
+
+
 def config_from_args(args) -> PushConfig:
-    d = {}
-    if args.config:
-        with open(args.config) as f:
-            d.update(json.load(f))
-    if args.seeds:
-        d["seeds"] = args.seeds
-    if args.rollouts:
-        d["total_rollouts"] = args.rollouts
-    if args.noise_model:
-        d["noise_model"] = args.noise_model
-    if getattr(args, "robot", None):
-        d["robot"] = args.robot
-    if getattr(args, "backend", None):
-        d["backend"] = args.backend
-    if getattr(args, "w_obj", None) is not None:
-        d["w_obj"] = args.w_obj
-    if getattr(args, "box_joint", None):
-        d["physics"] = {**d.get("physics", {}), "box_joint": args.box_joint}
-    if getattr(args, "precision", None):
-        d["physics"] = {**d.get("physics", {}), "precision": args.precision}
-    if getattr(args, "scene", None):
-        d["physics"] = {**d.get("physics", {}), "scene": args.scene}
+    """The embedded defaults, then the --config file, then the flags; validated."""
+    d = inputs.read_json_object(args.config, "PushConfig fields") if args.config else {}
+    d.update({field: getattr(args, flag) for flag, field in FLAGS.items() if getattr(args, flag, None) is not None})
+    physics = {k: getattr(args, k) for k in PHYSICS_FLAGS if getattr(args, k, None) is not None}
+    if physics and isinstance(d.get("physics", {}), dict):  # anything else is refused by validate
+        d["physics"] = {**d.get("physics", {}), **physics}
     return PushConfig.from_dict(d).validate()
 
 
@@ -282,22 +285,32 @@ def build(cfg: PushConfig):
     return env, basis, cost, learner, states, theta_b, w_b
 
 
+@inputs.one_line_errors("push")
 def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config_from_args(args)
-    except (ValueError, OSError) as e:  # bad values, bad JSON, a missing config file
-        print(f"saphari-jax push: error: {e}", file=sys.stderr)
-        return 2
+    cfg = config_from_args(args)
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
-    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed)
+    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed,
+               overwrite=args.overwrite)
 
 
-def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False) -> int:
-    """Runs the reproduction and writes every output into `out`."""
+def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False,
+        overwrite: bool = False) -> int:
+    """Runs the reproduction and writes every output into `out`.
+
+    A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
+    finished run only prints its results) or `overwrite` (`runner.prepare_folder`).
+    """
     cfg = cfg.resolved().validate()
-    resume_from = runner.prepare_folder(out, cfg.to_dict(), resume)  # before any compile
+    resume_from = runner.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
+                                        n_learners=len(cfg.seeds), n_tells=cfg.n_tells)
+    if resume_from is not None and runner.updates_done(resume_from) == cfg.n_tells:
+        metrics = finished_metrics(out, cfg)
+        if metrics is not None:
+            print(f"push: the run in {out} finished earlier ({cfg.n_tells} updates); its results:")
+            print_results(metrics, out)
+            return 0
     os.makedirs(out, exist_ok=True)
     t_start = time.perf_counter()
 
@@ -401,15 +414,37 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool 
     report.learning_curve_figure(out, rolls, curve, list(cfg.seeds))
     report.trace_figures(out, t, r0, r1, list(cfg.seeds), cfg.total_rollouts, cfg.v_target, window, per_seed)
 
+    print_results(metrics, out)
+
+
+def finished_metrics(out: str, cfg: PushConfig) -> dict | None:
+    """The metrics.json a finished run of `cfg` left in `out`, or None (none there, or another config's)."""
+    try:
+        with open(os.path.join(out, "metrics.json")) as f:
+            metrics = json.load(f)
+    except (OSError, ValueError):
+        return None
+    same = isinstance(metrics, dict) and metrics.get("config") == json.loads(json.dumps(cfg.to_dict()))
+    return metrics if same else None
+
+
+def print_results(metrics: dict, out: str) -> None:
+    """The summary lines of a run, from its metrics (as written to metrics.json)."""
+    init, final, timing = metrics["initial"], metrics["final"], metrics["timing_s"]
+    c0, c1, ratio = init["cost"], final["cost"], metrics["cost_ratio_initial_over_final"]
+    v_target, s = metrics["config"]["v_target"], len(metrics["config"]["seeds"])
+    skipped, claims = metrics["random_seeds_no_longer_pushing_the_box"], metrics["claims"]
+    first = timing.get("first_call_s")
+    first = "no update in this call" if first is None else f"{first:.0f} s first update incl. compile"
     m = lambda d, k: float(np.mean(d[k]))  # noqa: E731
     print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
-          f"{s} random seeds); window |v2 - {cfg.v_target}| {m(init, 'window_speed_err'):.4f} -> "
+          f"{s} random seeds); window |v2 - {v_target}| {m(init, 'window_speed_err'):.4f} -> "
           f"{m(final, 'window_speed_err'):.4f} m/s, peak v2 {m(init, 'peak_v2'):.3f} -> {m(final, 'peak_v2'):.3f} m/s; "
           f"mean |f_ext| {m(init, 'whole_f_ext_mean'):.2f} -> {m(final, 'whole_f_ext_mean'):.2f} N "
           f"(window {m(init, 'window_f_ext_mean'):.2f} -> {m(final, 'window_f_ext_mean'):.2f}, after "
           f"{m(init, 'after_f_ext_mean'):.2f} -> {m(final, 'after_f_ext_mean'):.2f}); box travel "
           f"{m(init, 'box_travel'):.3f} -> {m(final, 'box_travel'):.3f} m; "
-          f"{timing['total_s']:.0f} s total ({timing['first_call_s']:.0f} s first update incl. compile). Wrote {out}")
+          f"{timing['total_s']:.0f} s total ({first}). Wrote {out}")
     print("push: the paper's claims: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {c['measured']}"
                                                     for c in claims))
     if skipped:
