@@ -37,18 +37,19 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 
 import numpy as np
 
-from experiments import push, report, runner
+from experiments import inputs, push, report, runner
 
 HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
 WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj", "v_target")  # PushingWeights
 SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
 NOISE_MODELS = ("psd", "sym_proj")
 TOP_KEYS = ("base", "grid", "settings", "seeds")
+# what a sweep writes into its folder
+OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", runner.CKPT)
 BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 
 
@@ -63,14 +64,14 @@ class SweepConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "SweepConfig":
-        if not isinstance(d, dict):
-            raise ValueError(f"sweep config: expected a JSON object, got {type(d).__name__}")
-        unknown = sorted(set(d) - set(TOP_KEYS))
-        if unknown:
-            raise ValueError(f"sweep config: unknown key(s) {unknown}; allowed: {list(TOP_KEYS)} "
-                             f"(swept keys go under 'grid' or 'settings')")
+        """A sweep from a dict (e.g. JSON); unknown keys are refused, values by `validate`."""
+        inputs.object_of(d, f"sweep keys {list(TOP_KEYS)}", where="sweep config: ")
+        inputs.unknown_keys(d, TOP_KEYS, where="sweep config: ", hint=" (swept keys go under 'grid' or 'settings')")
         d = dict(d)
-        if d.get("seeds") is not None:
+        for k, empty in (("base", {}), ("grid", {})):
+            if d.get(k, empty) is None:
+                d[k] = empty  # null: none given
+        if isinstance(d.get("seeds"), list):
             d["seeds"] = tuple(d["seeds"])
         return cls(**d)
 
@@ -83,13 +84,13 @@ class SweepConfig:
         """The PushConfig of one setting (base + setting), validated."""
         d = dict(self.base)
         d.update(setting or {})
-        d["seeds"] = list(self.seed_list())
+        d["seeds"] = self.seed_list()
         return push.PushConfig.from_dict(d).validate()
 
     def seed_list(self) -> tuple:
-        if self.seeds is not None:
-            return self.seeds
-        return tuple(self.base.get("seeds", push.PushConfig().seeds))
+        """The sweep's seeds, else the base's, else PushConfig's (a tuple once validated)."""
+        seeds = self.seeds if self.seeds is not None else self.base.get("seeds", push.PushConfig().seeds)
+        return tuple(seeds) if isinstance(seeds, (list, tuple)) else seeds
 
     def setting_list(self) -> list[dict]:
         """Every setting as a dict of the swept keys that vary (grid order: last key fastest)."""
@@ -101,58 +102,39 @@ class SweepConfig:
         return [dict(zip(keys, vals)) for vals in itertools.product(*(self.grid[k] for k in keys))]
 
     def validate(self) -> "SweepConfig":
-        """Checks everything on the host (no JAX); raises ValueError naming the bad entry."""
-        if not isinstance(self.base, dict):
-            raise ValueError("sweep config: 'base' must be an object of PushConfig fields")
-        push.PushConfig.from_dict(self.base)  # unknown base keys; base may fix a swept key
-        if self.base.get("backend", "auto") not in push.BACKENDS:
-            raise ValueError(f"sweep config: base.backend={self.base['backend']!r}; allowed: 'auto' (native on a "
-                             "CPU, mjx on a GPU), 'mjx' (sharded over JAX devices) or 'native' (MuJoCo C across "
-                             "this host's CPU threads)")
-        if not isinstance(self.grid, dict):
-            raise ValueError("sweep config: 'grid' must map swept keys to lists of values")
+        """Checks everything on the host (no JAX); raises `inputs.InputError` naming the bad entry."""
+        f = inputs.Fields(self, "sweep config: ")
+        f.check("base", isinstance(self.base, dict), "an object of push config fields")
+        inputs.unknown_keys(self.base, [x.name for x in dataclasses.fields(push.PushConfig)],
+                            where="sweep config: base: ")
+        f.check("grid", isinstance(self.grid, dict), "an object mapping swept keys to lists of values")
+        inputs.unknown_keys(self.grid, SWEEPABLE, what="grid key", where="sweep config: ")
         for k, vals in self.grid.items():
-            if k not in SWEEPABLE:
-                raise ValueError(f"sweep config: unknown grid key {k!r}; allowed: {list(SWEEPABLE)}")
-            if not isinstance(vals, (list, tuple)):
-                raise ValueError(f"sweep config: grid[{k!r}] must be a list of values, got {vals!r}")
-            if len(vals) == 0:
-                raise ValueError(f"sweep config: grid[{k!r}] is empty: the grid holds no setting")
+            if not isinstance(vals, (list, tuple)) or len(vals) == 0:
+                f.refuse(f"grid[{k!r}]", "a non-empty list of values", value=vals)
         if self.settings is not None:
-            if not isinstance(self.settings, (list, tuple)) or len(self.settings) == 0:
-                raise ValueError("sweep config: 'settings' is empty: the sweep holds no setting")
+            f.check("settings", isinstance(self.settings, (list, tuple)) and len(self.settings) > 0,
+                    "a non-empty list of objects of swept keys (the sweep holds no setting otherwise)")
+            f.check("grid", not self.grid, "empty when 'settings' is given (give 'grid' or 'settings', not both)")
             for i, s in enumerate(self.settings):
                 if not isinstance(s, dict):
-                    raise ValueError(f"sweep config: settings[{i}] must be an object, got {s!r}")
-                unknown = sorted(set(s) - set(SWEEPABLE))
-                if unknown:
-                    raise ValueError(f"sweep config: settings[{i}] has unknown key(s) {unknown}; "
-                                     f"allowed: {list(SWEEPABLE)}")
-        seeds = self.seed_list()
-        if len(seeds) == 0:
-            raise ValueError("sweep config: 'seeds' is empty: the sweep holds no learner")
-        if any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
-            raise ValueError(f"sweep config: seeds={list(seeds)!r}; allowed: non-negative ints")
-        if len(set(seeds)) != len(seeds):
-            raise ValueError(f"sweep config: seeds={list(seeds)!r} repeat a seed")
+                    f.refuse(f"settings[{i}]", "an object of swept keys", value=s)
+                inputs.unknown_keys(s, SWEEPABLE, where=f"sweep config: settings[{i}]: ")
+        elif not self.grid:
+            f.refuse("grid", "at least one swept key with a list of values (or 'settings', or an axis such "
+                     "as --xi-x): an empty grid holds no setting to sweep")
+        if self.seeds is not None:
+            f.seeds("seeds")
         settings = self.setting_list()
-        if not settings:
-            raise ValueError("sweep config: the grid holds no setting")
-        for s in settings:
-            for k, v in s.items():
-                if k == "noise_model":
-                    if v not in NOISE_MODELS:
-                        raise ValueError(f"sweep config: setting {s}: noise_model={v!r}; allowed: "
-                                         f"{list(NOISE_MODELS)}")
-                elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise ValueError(f"sweep config: setting {s}: {k}={v!r} is not a number")
+        for s in settings:  # every value through PushConfig.validate, like the base's
             try:
                 self.push_config(s)
-            except ValueError as e:
-                raise ValueError(f"sweep config: setting {s}: {e}") from None
+            except inputs.InputError as e:  # a field the setting sweeps, or one of the base's
+                where = f"setting {s}: " if e.field in s else "base." if e.field else "base: "
+                raise inputs.InputError(f"sweep config: {where}{e}", field=e.field) from None
         canon = [json.dumps(s, sort_keys=True) for s in settings]
         if len(set(canon)) != len(canon):
-            raise ValueError("sweep config: the settings repeat a setting")
+            raise inputs.InputError("sweep config: the settings repeat a setting")
         return self
 
     def learners(self) -> list[dict]:
@@ -188,7 +170,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="MJX precision (base physics.precision; default float64)")
     p.add_argument("--base", action="append", default=[], metavar="KEY=JSON",
                    help="override one PushConfig field, e.g. --base demo_t_move=0.8 (repeatable)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    push.add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--print-config", action="store_true", help="print the effective sweep and exit")
@@ -201,67 +183,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args) -> SweepConfig:
-    d: dict = {}
-    if args.config:
-        with open(args.config) as f:
-            d = json.load(f)
-        if not isinstance(d, dict):
-            raise ValueError(f"sweep config {args.config}: expected a JSON object")
-    d = dict(d)
-    base = dict(d.get("base") or {})
-    for item in args.base:
-        if "=" not in item:
-            raise ValueError(f"--base {item!r}: expected KEY=JSON")
-        k, v = item.split("=", 1)
-        try:
-            base[k] = json.loads(v)
-        except json.JSONDecodeError:
-            base[k] = v
-    if args.rollouts is not None:
-        base["total_rollouts"] = args.rollouts
-    if args.duration is not None:
-        base["physics"] = dict(base.get("physics") or {}, duration=args.duration)
-    if args.precision is not None:
-        base["physics"] = dict(base.get("physics") or {}, precision=args.precision)
-    d["base"] = base
-    grid = dict(d.get("grid") or {})
-    for k in SWEEPABLE:
-        v = getattr(args, k, None)
-        if v is not None:
-            grid[k] = list(v)
+    """The --config file (or an empty sweep), then the flags: base fields, grid axes, seeds; validated."""
+    d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config else {}
+    cfg = SweepConfig.from_dict(d)
+    if isinstance(cfg.base, dict):  # anything else is refused by validate
+        base = dict(cfg.base)
+        for item in args.base:
+            if "=" not in item:
+                raise inputs.InputError(f"--base {item!r} is out of range; allowed: KEY=JSON, e.g. --base "
+                                        "demo_t_move=0.8", field="--base")
+            k, v = item.split("=", 1)
+            try:
+                base[k] = json.loads(v)
+            except json.JSONDecodeError:
+                base[k] = v
+        if args.rollouts is not None:
+            base["total_rollouts"] = args.rollouts
+        for k in ("duration", "precision"):  # physics fields
+            physics = base.get("physics") or {}
+            if getattr(args, k) is not None and isinstance(physics, dict):
+                base["physics"] = {**physics, k: getattr(args, k)}
+        cfg = dataclasses.replace(cfg, base=base)
+    axes = {k: list(getattr(args, k)) for k in SWEEPABLE if getattr(args, k, None) is not None}
+    if axes and isinstance(cfg.grid, dict):
+        cfg = dataclasses.replace(cfg, grid={**cfg.grid, **axes})
     if args.seeds is not None:
-        d["seeds"] = args.seeds
-    if args.zip:
-        if d.get("settings") is not None:
-            raise ValueError("--zip: the config already gives an explicit 'settings' list")
-        lens = {k: len(v) for k, v in grid.items()}
+        cfg = dataclasses.replace(cfg, seeds=tuple(args.seeds))
+    if args.zip and isinstance(cfg.grid, dict) and all(isinstance(v, (list, tuple)) for v in cfg.grid.values()):
+        # (any other grid is refused by validate as it stands)
+        if cfg.settings is not None:
+            raise inputs.InputError("--zip: the config already gives an explicit 'settings' list", field="--zip")
+        lens = {k: len(v) for k, v in cfg.grid.items()}
         if len(set(lens.values())) > 1:
-            raise ValueError(f"--zip: every axis needs the same number of values, got {lens}")
+            raise inputs.InputError(f"--zip: every axis needs the same number of values, got {lens}", field="--zip")
         n = next(iter(lens.values()), 0)
-        d["settings"] = [{k: grid[k][i] for k in grid} for i in range(n)] if grid else []
-        grid = {}
-    d["grid"] = grid
-    return SweepConfig.from_dict(d).validate()
+        cfg = dataclasses.replace(cfg, grid={}, settings=[{k: cfg.grid[k][i] for k in cfg.grid} for i in range(n)])
+    return cfg.validate()
 
 
+@inputs.one_line_errors("sweep")
 def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config_from_args(args)
-    except (ValueError, OSError) as e:  # bad values, bad JSON, a missing config file
-        print(f"saphari-jax sweep: error: {e}", file=sys.stderr)
-        return 2
+    cfg = config_from_args(args)
     if args.print_config:
         print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
                           "n_settings": len(cfg.setting_list())}, indent=1))
         return 0
-    try:
-        return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
-                   plots=not args.no_plots, cpu_devices=args.cpu_devices,
-                   distributed=args.distributed, coordinator=args.coordinator,
-                   num_processes=args.num_processes, process_id=args.process_id)
-    except ValueError as e:
-        print(f"saphari-jax sweep: error: {e}", file=sys.stderr)
-        return 2
+    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
+               plots=not args.no_plots, cpu_devices=args.cpu_devices,
+               distributed=args.distributed, coordinator=args.coordinator,
+               num_processes=args.num_processes, process_id=args.process_id, overwrite=args.overwrite)
 
 
 def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
@@ -315,9 +285,17 @@ def build_groups(cfg: SweepConfig):
 
 def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True, plots: bool = True,
         cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
-        process_id=None) -> int:
-    """Runs the sweep and writes every output into `out`."""
+        process_id=None, overwrite: bool = False) -> int:
+    """Runs the sweep and writes every output into `out`.
+
+    A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
+    finished sweep only prints its summary) or `overwrite` (`runner.prepare_folder`).
+    """
     cfg.validate()
+    for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
+                            ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
+        if v is not None and not (inputs.is_int(v) and lo <= v <= hi):
+            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]", field=flag)
     if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
         sharded = distributed or (cpu_devices or 1) > 1
         cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": "mjx" if sharded else push.resolve_backend("auto")})
@@ -325,7 +303,19 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         raise ValueError("sweep: base.backend 'native' runs on this host's CPU threads; it cannot be "
                          "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
     hcfg = cfg.hash_dict()
-    resume_from = runner.prepare_folder(out, hcfg, resume)  # before any compile
+    n_tells = cfg.push_config().n_tells
+    resume_from = runner.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
+                                        n_learners=len(cfg.learners()), n_tells=n_tells)
+    if resume_from is not None and runner.updates_done(resume_from) == n_tells:
+        try:
+            with open(os.path.join(out, "summary.json")) as fh:
+                summary = json.load(fh)
+        except (OSError, ValueError):  # no summary yet: the final evaluation below writes it
+            summary = None
+        if summary is not None:
+            print(f"sweep: the sweep in {out} finished earlier ({n_tells} updates); its summary:")
+            print_summary(summary, out)
+            return 0
     t_start = time.perf_counter()
     mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
     import jax

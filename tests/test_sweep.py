@@ -54,18 +54,22 @@ def _run_main(tmp_path, capsys, cfg=None, *argv):
 
 
 @pytest.mark.parametrize("cfg,argv,match", [
-    ({"grid": {"xi_x": []}}, (), r"grid\['xi_x'\] is empty"),
-    ({"settings": []}, (), "'settings' is empty"),
-    ({"seeds": []}, (), "'seeds' is empty"),
+    ({"grid": {"xi_x": []}}, (), r"grid\['xi_x'\] = \[\] .*non-empty list"),
+    ({"settings": []}, (), r"settings = \[\] .*non-empty list"),
+    ({"grid": {"xi_x": [0.01]}, "seeds": []}, (), r"seeds = \[\] "),
+    ({"grid": {}}, (), r"grid = \{\} .*no setting"),
+    ({"grid": {"xi_x": [0.01]}, "seeds": [0, 0]}, (), r"seeds = \[0, 0\] .*distinct"),
+    ({"grid": {"xi_x": [0.01]}, "seeds": "12"}, (), r"seeds = '12' "),
+    ({"grid": {"xi_x": [0.01]}, "base": {"total_rollouts": 20.0}}, (), r"base.total_rollouts = 20.0 "),
     (None, ("--xi-x", "0.01", "-0.01"), "xi_x"),
     (None, ("--xi-x", "nan"), "xi_x"),
     ({"grid": {"p_factor": [float("nan")]}}, (), "p_factor"),
     ({"grid": {"decay": [0.0]}}, (), "decay"),
     ({"xi_x": [0.01]}, (), r"unknown key\(s\) \['xi_x'\]"),
-    ({"grid": {"xi": [0.01]}}, (), "unknown grid key 'xi'"),
+    ({"grid": {"xi": [0.01]}}, (), r"unknown grid key\(s\) \['xi'\]"),
     ({"settings": [{"xi_x": 0.01, "sigma": 2}]}, (), r"unknown key\(s\) \['sigma'\]"),
     ({"base": {"total_rolouts": 20}}, (), r"unknown key.*total_rolouts"),
-    ({"base": {"physics": {"box_mas": 1.0}}}, (), "unknown physics key"),
+    ({"base": {"physics": {"box_mas": 1.0}}, "grid": {"xi_x": [0.01]}}, (), "unknown physics key"),
     ({"grid": {"noise_model": ["gauss"]}}, (), "noise_model"),
     (None, ("--xi-x", "0.01", "0.02", "--decay", "0.9", "--zip"), "same number of values"),
     ({"grid": {"xi_x": [0.01, 0.01]}}, (), "repeat a setting"),
@@ -89,7 +93,9 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
     for extra in ((), ("--resume",)):
         rc, err = _run_main(tmp_path, capsys, TINY, *extra)
         assert rc == 2 and "another run" in err, err
-    mine = sweep.SweepConfig.from_dict(TINY).validate().hash_dict()
+    # the run hashes the backend it resolves "auto" to
+    resolved = dict(TINY, base=dict(TINY["base"], backend=push.resolve_backend("auto")))
+    mine = sweep.SweepConfig.from_dict(resolved).validate().hash_dict()
     checkpoint.save(str(out / runner.CKPT), {"a": np.zeros(2)},
                     meta={"config_hash": runner.config_hash(mine), "n_done": 1, "rows": []})
     rc, err = _run_main(tmp_path, capsys, TINY)  # our own checkpoint, but no --resume
