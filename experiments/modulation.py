@@ -20,7 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import inputs
 from saphari_jax import modulation as mod
+
+OUTPUTS = ("fig1a.png", "fig1b.png", "metrics.json")
+MAX_STEPS = 1_000_000  # RK4 steps t_final / dt (each trajectory is kept in memory)
 
 CANDIDATE_STARTS = np.array(
     [[0.3, 0.1, 0.2], [0.4, -0.2, 0.1], [-0.3, 0.2, 0.3], [0.2, 0.2, -0.2], [0.35, 0.0, 0.1]]
@@ -38,6 +42,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gamma1", type=float, default=0.5)
     parser.add_argument("--a", type=float, default=1.0)
     parser.add_argument("--b", type=float, default=1.0)
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --out")
+
+
+def check_args(args) -> None:
+    """Refuses bad flags and a folder holding earlier outputs (without --overwrite) before any compile."""
+    f = inputs.Fields(args, flags=True)
+    f.num("dt", 0, 1, lo_open=True)
+    f.num("t_final", 0, 1e5, lo_open=True)
+    f.check("t_final", args.t_final / args.dt <= MAX_STEPS, f"at most {MAX_STEPS} RK4 steps of --dt {args.dt}")
+    for name in ("gamma1", "a", "b"):
+        f.num(name, 0, 1e6, lo_open=True)
+    if args.start is not None:
+        f.check("start", all(inputs.is_real(v) for v in args.start), "3 finite numbers (m)")
+        mod.check_outside(mod.sphere(mod.SEED_CENTER, mod.SEED_RADIUS), np.asarray([args.start]))
+    inputs.guard_outputs(args.out, OUTPUTS, args.overwrite)
 
 
 def detect_period(ts: np.ndarray, ps: np.ndarray, rel_tol: float = 1e-2):
@@ -70,7 +89,9 @@ def _surface_distance(ps, c, r):
     return np.linalg.norm(ps - c, axis=-1) - r
 
 
+@inputs.one_line_errors("modulation")
 def main(args) -> int:
+    check_args(args)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -10,15 +10,30 @@ import time
 import jax
 import jax.numpy as jnp
 
+from experiments import inputs
+
+OUTPUTS = ("learning_curve.png", "metrics.json")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/toy", help="results folder (default: %(default)s)")
     p.add_argument("--updates", type=int, default=40, help="C-PI2 updates (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-model", default="psd", choices=["psd", "sym_proj"])
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --out")
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Refuses bad flags and a folder holding earlier outputs (without --overwrite) before any compile."""
+    f = inputs.Fields(args, flags=True)
+    f.integer("updates", 1, 100_000)
+    f.integer("seed", 0, inputs.MAX_SEED)
+    inputs.guard_outputs(args.out, OUTPUTS, args.overwrite)
+
+
+@inputs.one_line_errors("toy")
 def main(args: argparse.Namespace) -> int:
+    check_args(args)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -30,8 +45,6 @@ def main(args: argparse.Namespace) -> int:
     from saphari_jax.envs import toy
     from saphari_jax.learn import make_update, policy_cost
 
-    if args.updates < 1:
-        raise SystemExit(f"--updates={args.updates}: allowed >= 1")
     env, basis = toy.make_env(), make_basis(10, 2.0, 0.01, 0.02)
     demo = synthetic_demos(jax.random.key(args.seed), basis.t, jnp.array(toy.X_START),
                            jnp.array(toy.X_GOAL), t_start=0.1, t_move=1.6, lateral_std=0.0,
