@@ -153,6 +153,8 @@ def matching(folder: str, patterns) -> list[str]:
 
 def check_writable(out: str) -> None:
     """Refuses an `--out` that is not a folder, or a folder (or, not there yet, its parent) we cannot write."""
+    if not out:
+        raise InputError("--out '' is out of range; allowed: a folder name", field="--out")
     if os.path.lexists(out) and not os.path.isdir(out):
         raise InputError(f"--out {out!r} exists and is not a folder; allowed: a folder (new or of this run)",
                          field="--out")
