@@ -30,9 +30,14 @@ def _load(path: Path):
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _cell(c) -> str:
+    """A table cell: a bare '|' inside (|v2 - 0.1|) would end the cell."""
+    return re.sub(r"(?<!\\)\|", r"\\|", str(c))
+
+
 def _md(head: list[str], rows: list[list]) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in rows]
     return "\n".join(out)
 
 

@@ -220,20 +220,33 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-def test_refused_in_one_line(case, tmp_path, finished):
+@pytest.fixture(scope="module")
+def outcomes(finished, tmp_path_factory):
+    """case id -> (CompletedProcess, snapshot before, work folder); the cases run 4 at a time
+    (each is a Python start and an import, refused before anything compiles)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     done, tiny, cache = finished
-    work = tmp_path / "work"  # everything the case may not touch
-    work.mkdir()
-    out, cfg = work / "out", work / "cfg.json"
-    if case.config is not None:
-        cfg.write_text(case.config if isinstance(case.config, str) else json.dumps(case.config))
-    if case.setup is not None:
-        case.setup(out, done)
-    before = _snapshot(work)
-    fill = {"{out}": str(out), "{cfg}": str(cfg), "{tiny}": str(tiny)}
-    argv = [fill.get(a, a).replace("{out}", str(out)) for a in case.argv]
-    r = _cli(argv, cache)
+    jobs = {}
+    for case in CASES:
+        work = tmp_path_factory.mktemp(case.id) / "work"  # everything the case may not touch
+        work.mkdir()
+        out, cfg = work / "out", work / "cfg.json"
+        if case.config is not None:
+            cfg.write_text(case.config if isinstance(case.config, str) else json.dumps(case.config))
+        if case.setup is not None:
+            case.setup(out, done)
+        fill = {"{out}": str(out), "{cfg}": str(cfg), "{tiny}": str(tiny)}
+        argv = [fill.get(a, a).replace("{out}", str(out)) for a in case.argv]
+        jobs[case.id] = (argv, _snapshot(work), work)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        futures = {k: pool.submit(_cli, argv, cache) for k, (argv, _, _) in jobs.items()}
+        return {k: (futures[k].result(), before, work) for k, (_, before, work) in jobs.items()}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_refused_in_one_line(case, outcomes):
+    r, before, work = outcomes[case.id]
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
     assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr[-2000:]

@@ -2,7 +2,6 @@
 
 import argparse
 import csv
-import dataclasses
 import json
 import math
 import os
