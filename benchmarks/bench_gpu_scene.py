@@ -751,27 +751,26 @@ def run_warp(rec, args, variants, batches, budget, refs, setups, on_gpu):
     with wp.ScopedDevice(device):
         for v in variants:
             # accuracy: one world, 10 s
-            if True:  # accuracy first: one world for the accuracy duration
-                if budget.ok(rec, f"Warp accuracy {v}", 30):
-                    try:
-                        p = _pcfg(cfg10, v)
-                        mjm = native.native_model(p)
-                        sched = _native_ctrl(*_schedule(basis10, theta10, mjm, p))
-                        mw, dw, reset, run, first = simulator(mjm, sched, 1, p.n_substeps)
-                        reset()
-                        q0 = dw.qpos.numpy()[0]
-                        t = time.perf_counter()
-                        run(p.n_steps)
-                        s = time.perf_counter() - t
-                        q = dw.qpos.numpy()[0]
-                        rec.add(kind="accuracy", engine="MuJoCo Warp", variant=v, solver=_solver_str(VARIANTS[v]),
-                                box_joint=p.box_joint, compile_s=first, seconds=s,
-                                reset_ok=bool(np.allclose(q0, mjm.qpos0, atol=1e-6)),
-                                finite=bool(np.all(np.isfinite(q))), **refs.compare(v, q, mjm, native=True))
-                        del mw, dw
-                    except Exception as e:  # noqa: BLE001
-                        rec.add(kind="error", where=f"Warp accuracy {v}", error=f"{type(e).__name__}: {e}",
-                                trace=traceback.format_exc()[-3000:])
+            if budget.ok(rec, f"Warp accuracy {v}", 30):
+                try:
+                    p = _pcfg(cfg10, v)
+                    mjm = native.native_model(p)
+                    sched = _native_ctrl(*_schedule(basis10, theta10, mjm, p))
+                    mw, dw, reset, run, first = simulator(mjm, sched, 1, p.n_substeps)
+                    reset()
+                    q0 = dw.qpos.numpy()[0]
+                    t = time.perf_counter()
+                    run(p.n_steps)
+                    s = time.perf_counter() - t
+                    q = dw.qpos.numpy()[0]
+                    rec.add(kind="accuracy", engine="MuJoCo Warp", variant=v, solver=_solver_str(VARIANTS[v]),
+                            box_joint=p.box_joint, compile_s=first, seconds=s,
+                            reset_ok=bool(np.allclose(q0, mjm.qpos0, atol=1e-6)),
+                            finite=bool(np.all(np.isfinite(q))), **refs.compare(v, q, mjm, native=True))
+                    del mw, dw
+                except Exception as e:  # noqa: BLE001
+                    rec.add(kind="error", where=f"Warp accuracy {v}", error=f"{type(e).__name__}: {e}",
+                            trace=traceback.format_exc()[-3000:])
             # throughput per batch
             p = _pcfg(cfg, v)
             mjm = native.native_model(p)
@@ -853,6 +852,8 @@ def main(argv=None) -> int:
         return combine(args.combine, Path(args.out), tag)
 
     os.environ.setdefault("XLA_FLAGS", "--xla_gpu_triton_gemm_any=True")  # as benchmarks/bench.py
+    if {"warp", "mjxwarp"} & set(args.parts):  # leave GPU memory to Warp's own allocations
+        os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.5")
     import jax
 
     jax.config.update("jax_enable_x64", False)  # float32 MJX

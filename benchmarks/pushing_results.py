@@ -7,7 +7,7 @@ checkpoints included, so an interrupted run resumes); its summary files (metrics
 claims.md, summary.json, updates.csv and the figures) are then copied into
 benchmarks/results/pushing/NAME/, from which `python -m benchmarks.readme_tables` writes the
 README's tables. Durations on a 2-core CPU: about 1 min per push run on the native backend,
-4-10 min on MJX, 15-25 min for each sweep.
+15 min for 150 rollouts on MJX, 10-20 min for each sweep.
 """
 
 from __future__ import annotations
@@ -23,8 +23,11 @@ KEEP = ("metrics.json", "claims.md", "summary.json", "updates.csv", "config.json
         "velocity.png", "ext_force.png", "ext_torque.png", "stiffness.png", "learning_curves.png", "final_cost.png")
 # name -> saphari-jax arguments (the embedded defaults unless stated)
 RUNS = {
-    "push_mjx": ["push", "--backend", "mjx"],
     "push_native": ["push", "--backend", "native"],
+    # the two backends side by side at the paper's 150 rollouts (MJX on a 2-core CPU is too
+    # slow on the edge scene for the 1000-rollout default)
+    "push_mjx_150": ["push", "--backend", "mjx", "--rollouts", "150"],
+    "push_native_150": ["push", "--backend", "native", "--rollouts", "150"],
     "push_arm_native": ["push", "--robot", "arm", "--backend", "native"],
     "push_cube_native": ["push", "--backend", "native", "--scene", "cube"],
     # 64 learners: no learner may pass the box, whatever the noise

@@ -81,8 +81,8 @@ def scene_grid() -> str:
                 "w_vel term largest", "0.1 m/s ramp cheapest", "demo lag at contact [cm]"], rows)
 
 
-RUN_LABEL = {"push_mjx": "MJX", "push_native": "native", "push_arm_native": "arm, native",
-             "push_cube_native": "cube scene, native"}
+RUN_LABEL = {"push_native": "native", "push_arm_native": "arm, native", "push_cube_native": "cube scene, native",
+             "push_native_150": "native, 150 rollouts", "push_mjx_150": "MJX, 150 rollouts"}
 
 
 def claims() -> str:
