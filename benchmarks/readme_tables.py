@@ -86,9 +86,12 @@ RUN_LABEL = {"push_native": "native", "push_arm_native": "arm, native", "push_cu
 
 
 def claims() -> str:
-    """The paper's claims checked on each pushing run (metrics.json 'claims')."""
+    """The paper's claims checked on each pushing run (`report.claims` of metrics.json's summaries)."""
+    from experiments import report
+
     runs = [(k, _load(PUSH / k / "metrics.json")) for k in RUN_LABEL]
-    runs = [(k, m) for k, m in runs if m is not None]
+    runs = [(k, dict(m, claims=report.claims(m["initial"], m["final"], m["initial"]["cost"], m["final"]["cost"])))
+            for k, m in runs if m is not None]
     head = ["paper's statement (checked as)"] + [RUN_LABEL[k] for k, _ in runs]
     texts = list(dict.fromkeys(c["claim"] for _, m in runs for c in m["claims"]))
     rows = []
