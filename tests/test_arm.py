@@ -241,7 +241,8 @@ def test_mjx_matches_native_mujoco(native_push):
     assert not bool(res.diverged)
     assert np.abs(x[:j] - b["x"][:j]).max() < TOL_FREE
     assert np.abs(x - b["x"]).max() < TOL_POS
-    assert np.linalg.norm(b["f"][-20:], axis=1).mean() > 5.0  # the window includes pushing
+    # the window includes pushing: about the box's sliding friction mu m g
+    assert np.linalg.norm(b["f"][-20:], axis=1).mean() > 0.8 * config.scene_spec.sliding_force
     f_mjx, t_true, t_est = (np.asarray(v) for v in (obs.f_ext, obs.tau_ext_true, obs.tau_ext))
     norm = lambda a: np.linalg.norm(a, axis=1)  # noqa: E731
     assert np.abs(smooth(norm(f_mjx)) - smooth(norm(b["f"]))).max() < TOL_F_SMOOTH

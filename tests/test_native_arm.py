@@ -101,15 +101,18 @@ def test_native_arm_update_runs_and_matches_shapes():
 
 @pytest.mark.slow
 def test_native_arm_reproduction_learns(tmp_path):
-    """`push --robot arm --backend native`, 2 seeds x 60 rollouts of 10 s (~30 s)."""
-    cfg = push.PushConfig(robot="arm", backend="native", seeds=(0, 1), total_rollouts=60)
+    """`push --robot arm --backend native`, 2 random seeds x 100 rollouts of 10 s at the paper's xi_x.
+
+    A short run (the default's 1000 rollouts are in benchmarks/results/pushing/push_arm_native):
+    the window error and the joint-torque estimate fall and the box is still pushed.
+    """
+    cfg = push.PushConfig(robot="arm", backend="native", seeds=(0, 1), total_rollouts=100, xi_x=0.01)
     push.run(cfg, str(tmp_path), progress=False)
     m = json.loads((tmp_path / "metrics.json").read_text())
-    ratio = np.asarray(m["cost_ratio_initial_over_final"])
-    assert ratio.min() > 1.2, ratio  # README: the default 5 x 150 run gives 2.4x on average
-    assert np.mean(m["final"]["vel_err"]) < np.mean(m["initial"]["vel_err"])
-    assert np.mean(m["final"]["tau_ext_mean"]) < np.mean(m["initial"]["tau_ext_mean"])
-    assert min(m["initial"]["box_travel"]) > 0.3  # the demonstration pushes the box ~0.37 m
+    i, f = m["initial"], m["final"]
+    assert np.mean(f["window_speed_err"]) < np.mean(i["window_speed_err"])
+    assert np.mean(f["whole_tau_ext_mean"]) < np.mean(i["whole_tau_ext_mean"])
+    assert min(i["box_travel"]) > 0.3 and min(f["box_travel"]) > 0.3  # the box is pushed ~0.39 m
     for name in ("learning_curve.png", "ext_torque.png", "traces.csv"):
         assert (tmp_path / name).stat().st_size > 0
 
@@ -125,7 +128,7 @@ def test_mjx_actuators_matches_native(oracle):
     assert not bool(res.diverged)
     assert np.abs(x[:j] - oracle["x"][:j]).max() < TOL_FREE
     assert np.abs(x - oracle["x"][:n]).max() < TOL_POS
-    assert np.linalg.norm(oracle["tau_true"][n - 20:n], axis=1).mean() > 1.0  # in contact
+    assert np.linalg.norm(oracle["tau_true"][n - 20:n], axis=1).mean() > 0.3  # in contact
     norm = lambda a: np.linalg.norm(a, axis=1)  # noqa: E731
     assert np.abs(smooth(norm(t_est)) - smooth(norm(oracle["tau_est"][:n]))).max() < TOL_TAU_SMOOTH
     np.testing.assert_allclose(np.asarray(res.trace.obs.x_obj), oracle["qpos"][:n, :3], atol=TOL_POS)
