@@ -1,24 +1,35 @@
-"""The main job: the default pushing reproduction shows what the paper's Sec. 2.4 states (slow).
+"""The main job: `saphari-jax push` on its embedded default shows what the paper's Sec. 2.4 states (slow).
 
-The checks are the paper's own statements in numbers (`experiments.report.claims`); the run is
-the embedded default on the native backend (the MJX backend learns the same way: README,
-"The pushing reproduction", from benchmarks/results/pushing/).
+The checks are the paper's own statements in numbers (`experiments.report.claims`). The run
+is the main command itself, in a fresh process as a user runs it (backend "auto": native on
+a CPU); the MJX backend learns the same way (README, "The pushing reproduction", from
+benchmarks/results/pushing/). A fresh process also makes the run the one whose results
+benchmarks/results/pushing/push_native/ holds: the learning is chaotic in the contact, and a
+process that ran other JAX programs first can take another path.
 """
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from experiments import push
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
 def test_default_reproduction_shows_the_papers_claims(tmp_path):
-    cfg = push.PushConfig(backend="native")
-    assert len(cfg.seeds) >= 5
-    push.run(cfg, str(tmp_path), progress=False)
-    m = json.loads((tmp_path / "metrics.json").read_text())
+    env = dict(os.environ, SAPHARI_JAX_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    r = subprocess.run([sys.executable, "-m", "saphari_jax.cli", "push", "--out", str(tmp_path / "push"),
+                        "--no-progress"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=3000)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = tmp_path / "push"
+    m = json.loads((out / "metrics.json").read_text())
+    assert len(m["config"]["seeds"]) >= 5
     failed = [c for c in m["claims"] if not c["pass"]]
     assert not failed, failed
     assert m["random_seeds_no_longer_pushing_the_box"] == []
@@ -26,5 +37,6 @@ def test_default_reproduction_shows_the_papers_claims(tmp_path):
     assert np.all(np.asarray(m["final"]["cost"]) < np.asarray(m["initial"]["cost"]))
     for name in ("learning_curve.png", "velocity.png", "ext_force.png", "stiffness.png", "updates.csv",
                  "traces.csv", "claims.md"):
-        assert (tmp_path / name).stat().st_size > 0
-    assert (tmp_path / "claims.md").read_text().count("| yes |") == len(m["claims"])
+        assert (out / name).stat().st_size > 0
+    assert (out / "claims.md").read_text().count("| yes |") == len(m["claims"])
+    assert "the paper's claims: PASS" in r.stdout
