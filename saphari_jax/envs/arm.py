@@ -96,8 +96,7 @@ Q_REST = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0])  # rad
 PUSHER_RADIUS = scenes.PUSHER_RADIUS  # m
 BOX_ASIDE_XY = np.array([0.35, -0.6])  # m, where the box waits when with_box=False
 
-_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
-_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_SOLVERS, _CONES = scenes.SOLVERS, scenes.CONES
 _PRECISIONS = ("float32", "float64")
 CONTROLLERS = ("projected", "actuators")
 NU_ACTUATORS = 15  # actuators of the "actuators" controller (module docstring)
@@ -397,13 +396,7 @@ def mj_model(config: ArmConfig = ArmConfig(), path: Path | str | None = None,
             spec.geom(g).contype = 0
     if config.controller == "actuators":
         _add_impedance_actuators(spec, config, sensors)
-    opt = spec.option
-    opt.timestep = config.timestep
-    opt.solver = _SOLVERS[config.solver]
-    opt.iterations = config.iterations
-    opt.ls_iterations = config.ls_iterations
-    opt.tolerance = config.tolerance
-    opt.cone = _CONES[config.cone]
+    scenes.set_options(spec, config)
     m = spec.compile()  # derived constants (invweight0, subtreemass) follow the masses set above
     ix = arm_indices(m)
     # qpos0 is the hinges' kinematic reference (the DH zero), so the start goes into the

@@ -38,8 +38,7 @@ X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
 ASSET = "pushing.xml"
 
-_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
-_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_SOLVERS, _CONES = scenes.SOLVERS, scenes.CONES
 _PRECISIONS = ("float32", "float64")
 _BOX_JOINTS = ("free", "upright")
 
@@ -132,13 +131,7 @@ def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = N
         spec.geom(g).mass = config.pusher_mass / 2.0
     if config.box_joint == "upright":
         _upright_box(spec, sc.box_friction)
-    opt = spec.option
-    opt.timestep = config.timestep
-    opt.solver = _SOLVERS[config.solver]
-    opt.iterations = config.iterations
-    opt.ls_iterations = config.ls_iterations
-    opt.tolerance = config.tolerance
-    opt.cone = _CONES[config.cone]
+    scenes.set_options(spec, config)
     return spec
 
 

@@ -53,6 +53,8 @@ SCENES = {
     "edge": Scene(box_half=(0.05, 0.10, 0.10), box_mass=0.5, box_friction=0.5, fence=True),
     "cube": Scene(box_half=(0.05, 0.05, 0.05), box_mass=2.0, box_friction=0.8, fence=False),
 }
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 FENCE_GAP = 0.01  # m, clearance between the box's fences and its sides
 # m, clearance between the pusher's fences and its sides: the box fills its channel, and the
 # 3 cm left beside it are narrower than the pusher's 4 cm spheres, so the pusher cannot pass
@@ -138,6 +140,17 @@ def apply(spec: mujoco.MjSpec, scene: Scene, box_pos: np.ndarray, box_mass: floa
                 name=f"fence_{kind}_{side_name}", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[height / 2, 0.35, 0.01],
                 pos=[pos[0], pos[1], height / 2], zaxis=[normal[0], normal[1], 0.0], contype=ct, conaffinity=ca,
                 friction=[box_friction, 0.005, 0.0001], rgba=[0.5, 0.5, 0.5, 0.3])
+
+
+def set_options(spec: mujoco.MjSpec, config) -> None:
+    """Physics step and solver of an env config (timestep, solver, iterations, ls_iterations, tolerance, cone)."""
+    opt = spec.option
+    opt.timestep = config.timestep
+    opt.solver = SOLVERS[config.solver]
+    opt.iterations = config.iterations
+    opt.ls_iterations = config.ls_iterations
+    opt.tolerance = config.tolerance
+    opt.cone = CONES[config.cone]
 
 
 def channel_direction(x_start, x_goal) -> np.ndarray:
