@@ -440,7 +440,7 @@ def print_results(metrics: dict, out: str) -> None:
     first = "no update in this call" if first is None else f"{first:.0f} s first update incl. compile"
     m = lambda d, k: float(np.mean(d[k]))  # noqa: E731
     print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
-          f"{s} random seeds); window |v2 - {v_target}| {m(init, 'window_speed_err'):.4f} -> "
+          f"{s} random seed{'s' if s != 1 else ''}); window |v2 - {v_target}| {m(init, 'window_speed_err'):.4f} -> "
           f"{m(final, 'window_speed_err'):.4f} m/s, peak v2 {m(init, 'peak_v2'):.3f} -> {m(final, 'peak_v2'):.3f} m/s; "
           f"mean |f_ext| {m(init, 'whole_f_ext_mean'):.2f} -> {m(final, 'whole_f_ext_mean'):.2f} N "
           f"(window {m(init, 'window_f_ext_mean'):.2f} -> {m(final, 'window_f_ext_mean'):.2f}, after "
