@@ -351,6 +351,26 @@ def bench_native_full(rec, pcfg, basis, cost, theta, w, batches, loop_rate, repe
                 ratio_vs_loop=steps / t / loop_rate)
 
 
+def raw_replay(mx, dadr):
+    """jit(vmap) of raw `mjx.step` replaying per-substep forces (N, n_sub, 3) on the pusher dofs
+    `dadr`: (batched data, forces) -> final qpos; the baseline of the full pushing step."""
+    import jax
+
+    from saphari_jax._mjx import mjx
+
+    def raw_one(d, f):
+        def ctrl_step(d, fi):
+            def sub(d, fk):
+                d = d.replace(qfrc_applied=d.qfrc_applied.at[dadr].set(fk))
+                return mjx.step(mx, d), None
+
+            return jax.lax.scan(sub, d, fi)[0], None
+
+        return jax.lax.scan(ctrl_step, d, f)[0].qpos
+
+    return jax.jit(jax.vmap(raw_one, in_axes=(0, None)))
+
+
 def bench_mjx(rec, variant, pcfg, basis, cost, theta, w, forces, batches, loop_rate, repeats):
     """(a) raw mjx.step replaying `forces` and (b) the full pushing step, per batch."""
     import jax
@@ -370,17 +390,7 @@ def bench_mjx(rec, variant, pcfg, basis, cost, theta, w, forces, batches, loop_r
     dtype = d0.qpos.dtype
     f_all = jnp.asarray(forces, dtype).reshape(pcfg.n_steps, pcfg.n_substeps, 3)
 
-    def raw_one(d, f):
-        def ctrl_step(d, fi):
-            def sub(d, fk):
-                d = d.replace(qfrc_applied=d.qfrc_applied.at[dadr].set(fk))
-                return mjx.step(mx, d), None
-
-            return jax.lax.scan(sub, d, fi)[0], None
-
-        return jax.lax.scan(ctrl_step, d, f)[0].qpos
-
-    raw = jax.jit(jax.vmap(raw_one, in_axes=(0, None)))
+    raw = raw_replay(mx, dadr)
     full = batched_rollout(env, cdmp_policy(basis), cost)
     steps_per = pcfg.n_steps * pcfg.n_substeps
     for b in batches:

@@ -500,17 +500,9 @@ def raw_job(pcfg, forces, b, impl):
         dtype = db.qpos.dtype
         f_all = jnp.asarray(forces, dtype).reshape(pcfg.n_steps, pcfg.n_substeps, 3)
 
-        def raw_one(d, f):  # as benchmarks.bench.bench_mjx
-            def ctrl_step(d, fi):
-                def sub(d, fk):
-                    d = d.replace(qfrc_applied=d.qfrc_applied.at[dadr].set(fk))
-                    return mjx.step(mx, d), None
+        from benchmarks.bench import raw_replay
 
-                return jax.lax.scan(sub, d, fi)[0], None
-
-            return jax.lax.scan(ctrl_step, d, f)[0].qpos
-
-        raw = jax.jit(jax.vmap(raw_one, in_axes=(0, None)))
+        raw = raw_replay(mx, dadr)
         t = time.perf_counter()
         comp = raw.lower(db, f_all).compile()
         c = time.perf_counter() - t
