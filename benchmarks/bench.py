@@ -379,7 +379,7 @@ def bench_mjx(rec, variant, pcfg, basis, cost, theta, w, forces, batches, loop_r
 
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     env = pushing.make_env(pcfg)
     m = pushing.mj_model(pcfg)
@@ -448,8 +448,8 @@ def bench_arm(rec, precision, batches, native_batches, duration, loop_rate, repe
 
     from experiments.push import PushConfig
     from saphari_jax.cdmp import cdmp_policy
-    from saphari_jax.native import native_batched_rollout
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.native import native_batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     for controller in ("actuators", "projected"):
         cfg = PushConfig(robot="arm", seeds=(0,), demo_t_start=0.0, demo_t_move=min(4.4, float(duration)),
@@ -489,7 +489,7 @@ def bench_update(rec, args, precision, learners, loop_rate, physics, variant, na
     import jax
 
     from saphari_jax.envs import pushing
-    from saphari_jax.learn import make_update
+    from saphari_jax.engine.learn import make_update
 
     cfg = _push_cfg(args.update_duration, args.update_k, args.update_reuse,
                     {"precision": precision, **physics})
@@ -518,7 +518,7 @@ def bench_update(rec, args, precision, learners, loop_rate, physics, variant, na
                     times=ts, compile_s=c, physics_steps_per_s=steps / t,
                     control_steps_per_s=steps / pcfg.n_substeps / t, ratio_vs_loop=steps / t / loop_rate)
         if native_too:
-            from saphari_jax.native import make_native_update
+            from saphari_jax.engine.native import make_native_update
 
             nupd = make_native_update(learner, pcfg, basis, cost, batched=True)
             t0 = time.perf_counter()
@@ -539,7 +539,7 @@ def bench_scaling(rec, precision, ks, ns, physics, repeats):
 
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     for n in ns:
         cfg = _push_cfg(n * 0.01, physics={"precision": precision, **physics})

@@ -442,7 +442,7 @@ def make_env_impl(pcfg, impl, batch=1):
     from mujoco import mjx
 
     from saphari_jax.envs import pushing
-    from saphari_jax.rollout import Env, Obs
+    from saphari_jax.engine.rollout import Env, Obs
 
     if impl == "jax":
         return pushing.make_env(pcfg)
@@ -517,7 +517,7 @@ def full_job(pcfg, basis, cost, theta, w, b, impl):
 
     from benchmarks.bench import _batch_params
     from saphari_jax.cdmp import cdmp_policy
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     def build():
         env = make_env_impl(pcfg, impl, b)

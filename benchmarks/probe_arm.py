@@ -33,7 +33,7 @@ def main() -> None:
     a = p.parse_args()
 
     from saphari_jax.envs import arm
-    from saphari_jax.rollout import Action
+    from saphari_jax.engine.rollout import Action
 
     cfg = arm.ArmConfig(precision=a.precision, unroll_substeps=a.unroll)
     arm.enable_precision(cfg)

@@ -30,7 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 
 from saphari_jax.envs import pushing  # noqa: E402
-from saphari_jax.rollout import Action  # noqa: E402
+from saphari_jax.engine.rollout import Action  # noqa: E402
 
 K_INIT = 400.0  # N/m
 V_PUSH = 0.1  # m/s

@@ -34,7 +34,7 @@ from saphari_jax.cdmp import CDMPParams  # noqa: E402
 from saphari_jax.costs import pushing_cost  # noqa: E402
 from saphari_jax.demos import fit_cdmp  # noqa: E402
 from saphari_jax.envs import pushing  # noqa: E402
-from saphari_jax.native import native_batched_rollout  # noqa: E402
+from saphari_jax.engine.native import native_batched_rollout  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "probe_scene.json"
 RAMPS = (0.1, 0.15, 0.2, 0.3)  # m/s

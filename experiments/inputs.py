@@ -10,11 +10,15 @@ from __future__ import annotations
 
 import fnmatch
 import functools
+import hashlib
 import json
 import math
 import os
 import sys
 
+import numpy as np
+
+CKPT = "checkpoint.npz"  # a run's checkpoint in its results folder
 EXIT_REFUSED = 2  # exit code of a refused input (argparse's own)
 MAX_SEED = 10**9  # random seeds stay int32 (the demonstrations draw from 10000 + seed)
 
@@ -189,3 +193,84 @@ def remove(folder: str, names) -> None:
             os.remove(os.path.join(folder, n))
         except FileNotFoundError:  # another process of a multi-host run removed it first
             pass
+
+
+def config_hash(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def prepare_folder(out: str, cfg: dict, resume: bool, overwrite: bool = False, outputs=(CKPT,),
+                   n_learners: int | None = None, n_tells: int | None = None) -> str | None:
+    """Checks the results folder before any compile; returns the checkpoint to resume or None.
+
+    Nothing is ever overwritten silently. Refuses (`InputError`) an `out` that is a
+    file or not writable; a folder holding any of the run's `outputs` (glob patterns, the
+    checkpoint among them) unless `resume` continues the checkpoint found there or
+    `overwrite` is set; a checkpoint of another run (another config hash), even with
+    `resume`; and a damaged checkpoint (`verify_checkpoint`; `n_learners` and `n_tells`, where
+    given, fix its row count and length). `overwrite` removes the outputs found. Once the
+    folder is accepted, temporary files a killed checkpoint write left behind are removed.
+    """
+    from saphari_jax.engine import checkpoint
+
+    check_writable(out)
+    if resume and overwrite:
+        raise InputError("--resume and --overwrite exclude each other: continue the run in "
+                                f"{out!r} or replace it")
+    found = matching(out, outputs)
+    path = os.path.join(out, CKPT)
+    again = "; pass --overwrite to replace it or choose another --out"
+    if overwrite:
+        remove(out, found)
+    elif os.path.exists(path):
+        try:
+            arrays, meta = checkpoint.read(path)
+        except ValueError as e:  # a foreign or damaged file is never overwritten either
+            raise InputError(f"results folder {out!r}: {e}{again}") from None
+        if meta.get("config_hash") != config_hash(cfg):
+            raise InputError(f"results folder {out!r} holds the checkpoint of another run (config hash "
+                                    f"{meta.get('config_hash')} != {config_hash(cfg)}){again}")
+        if not resume:
+            raise InputError(f"results folder {out!r} already holds this run's checkpoint "
+                                    f"({meta.get('n_done')} updates done); pass --resume to continue it, "
+                                    "--overwrite to start afresh, or choose another --out")
+        try:
+            verify_checkpoint(arrays, meta, n_learners, n_tells)
+        except ValueError as e:
+            raise InputError(f"results folder {out!r}: checkpoint {path} is damaged ({e}){again}") from None
+    elif found:
+        raise InputError(f"results folder {out!r} holds the outputs of an earlier run "
+                                f"({', '.join(found[:4])}{', ...' if len(found) > 4 else ''}) and no checkpoint "
+                                f"to {'resume' if resume else 'continue'}; pass --overwrite to replace them or "
+                                "choose another --out")
+    checkpoint.remove_orphans(out)
+    return path if os.path.exists(path) else None
+
+
+def verify_checkpoint(arrays: dict, meta: dict, n_learners: int | None = None, n_tells: int | None = None) -> None:
+    """Raises ValueError unless a checkpoint's content is one a run of this module wrote.
+
+    Learner states must be finite (the rollout buffer excepted: it keeps failed rollouts'
+    infinite costs, marked invalid); `n_done` is an int in [1, n_tells] and `rows` holds
+    `n_done` rows per learner. Shapes and dtypes are checked against the learners' states
+    when the run loads it (`checkpoint.load`).
+    """
+    for k, a in arrays.items():
+        if np.issubdtype(a.dtype, np.floating) and ".buffer." not in k and not np.all(np.isfinite(a)):
+            raise ValueError(f"{k} holds {int(np.sum(~np.isfinite(a)))} non-finite value(s)")
+    n_done, rows = meta.get("n_done"), meta.get("rows")
+    top = n_tells if n_tells is not None else float("inf")
+    if not (isinstance(n_done, int) and not isinstance(n_done, bool) and 1 <= n_done <= top):
+        raise ValueError(f"n_done = {n_done!r}; allowed: an int in [1, {top}]")
+    if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)):
+        raise ValueError("its rows are not a list of objects")
+    if n_learners is not None and len(rows) != n_done * n_learners:
+        raise ValueError(f"{len(rows)} rows for {n_done} updates of {n_learners} learner(s); expected "
+                         f"{n_done * n_learners}")
+
+
+def updates_done(path: str) -> int:
+    """Updates a (verified) checkpoint holds."""
+    from saphari_jax.engine import checkpoint
+
+    return int(checkpoint.read(path)[1]["n_done"])

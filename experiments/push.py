@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from experiments import inputs, report, runner
+from experiments import inputs, report
+from saphari_jax.engine import parallel
 
 
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
@@ -30,7 +31,7 @@ BACKENDS = ("auto", "mjx", "native")
 MAX_ROLLOUTS = 100_000  # per learner
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
 OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png",
-           "ext_force*.png", "ext_torque*.png", "stiffness*.png", runner.CKPT)
+           "ext_force*.png", "ext_torque*.png", "stiffness*.png", inputs.CKPT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,12 +303,12 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     """Runs the reproduction and writes every output into `out`.
 
     A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
-    finished run only prints its results) or `overwrite` (`runner.prepare_folder`).
+    finished run only prints its results) or `overwrite` (`inputs.prepare_folder`).
     """
     cfg = cfg.resolved().validate()
-    resume_from = runner.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
+    resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.seeds), n_tells=cfg.n_tells)
-    if resume_from is not None and runner.updates_done(resume_from) == cfg.n_tells:
+    if resume_from is not None and inputs.updates_done(resume_from) == cfg.n_tells:
         metrics = finished_metrics(out, cfg)
         if metrics is not None:
             print(f"push: the run in {out} finished earlier ({cfg.n_tells} updates); its results:")
@@ -319,7 +320,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     import jax
 
     jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
-    from saphari_jax.learn import make_update, policy_cost
+    from saphari_jax.engine.learn import make_update, policy_cost
 
     if cfg.robot == "arm" and cfg.backend == "mjx" and jax.default_backend() == "cpu":
         print("push: note: MJX runs the 7-DoF arm at about 36-190 physics steps/s on a CPU (README, 'The "
@@ -331,7 +332,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
                                                         trace=True)))
     if cfg.backend == "native":  # learning and evaluation in MuJoCo C
-        from saphari_jax.native import make_native_eval, make_native_update
+        from saphari_jax.engine.native import make_native_eval, make_native_update
 
         native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
         evalf = make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
@@ -344,8 +345,9 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     jax.block_until_ready(c_init)
     t_eval_first = time.perf_counter() - t0
 
-    states, rows, timing = runner.run_learners(update, states, w, list(cfg.seeds), labels,
-                                               cfg.n_tells, out, cfg.to_dict(), resume_from, progress,
+    states, rows, timing = parallel.run_learners(update, states, w, list(cfg.seeds), labels,
+                                                 cfg.n_tells, os.path.join(out, inputs.CKPT),
+                                                 {"config_hash": inputs.config_hash(cfg.to_dict())}, resume_from, progress,
                                                batched_update=native_update)
     t0 = time.perf_counter()
     c_final, res_final = evalf(states.theta, w)

@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-from experiments import inputs, push, report, runner
+from experiments import inputs, push, report
 
 HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
 WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj", "v_target")  # PushingWeights
@@ -49,7 +49,7 @@ SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
 NOISE_MODELS = ("psd", "sym_proj")
 TOP_KEYS = ("base", "grid", "settings", "seeds")
 # what a sweep writes into its folder
-OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", runner.CKPT)
+OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", inputs.CKPT)
 BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 
 
@@ -239,6 +239,8 @@ def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_proc
     """Starts the JAX backend (optionally multi-process) and returns the learner mesh."""
     import jax
 
+    from saphari_jax.engine import parallel
+
     if cpu_devices:
         jax.config.update("jax_num_cpu_devices", int(cpu_devices))
     if distributed:
@@ -246,16 +248,17 @@ def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_proc
                                    process_id=process_id)
     jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
     devices = jax.devices()
-    return jax.make_mesh((len(devices),), (runner.AXIS,), devices=devices)
+    return jax.make_mesh((len(devices),), (parallel.AXIS,), devices=devices)
 
 
 def build_groups(cfg: SweepConfig):
-    """One runner.Group per noise model: its learners' states, cost weights, seeds, labels."""
+    """One parallel.Group per noise model: its learners' states, cost weights, seeds, labels."""
     import jax
     import jax.numpy as jnp
 
     from saphari_jax.cpi2 import CPI2Hyper, validate_hyper
-    from saphari_jax.learn import make_update
+    from saphari_jax.engine import parallel
+    from saphari_jax.engine.learn import make_update
 
     labels = cfg.learners()
     models = list(dict.fromkeys(lab["noise_model"] for lab in labels))
@@ -275,10 +278,10 @@ def build_groups(cfg: SweepConfig):
         w = jax.tree.map(lambda *a: jnp.stack(a), *ws)
         batched = None
         if pc.backend == "native":  # all S_g learners in one mujoco.rollout call per update
-            from saphari_jax.native import make_native_update
+            from saphari_jax.engine.native import make_native_update
 
             batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True)
-        groups.append(runner.Group(make_update(learner, env, basis, cost), states, w,
+        groups.append(parallel.Group(make_update(learner, env, basis, cost), states, w,
                                    [lab["seed"] for lab in labs], labs, batched_update=batched))
     return groups, pc
 
@@ -289,7 +292,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     """Runs the sweep and writes every output into `out`.
 
     A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
-    finished sweep only prints its summary) or `overwrite` (`runner.prepare_folder`).
+    finished sweep only prints its summary) or `overwrite` (`inputs.prepare_folder`).
     """
     cfg.validate()
     for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
@@ -304,9 +307,9 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                          "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
     hcfg = cfg.hash_dict()
     n_tells = cfg.push_config().n_tells
-    resume_from = runner.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
+    resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learners()), n_tells=n_tells)
-    if resume_from is not None and runner.updates_done(resume_from) == n_tells:
+    if resume_from is not None and inputs.updates_done(resume_from) == n_tells:
         try:
             with open(os.path.join(out, "summary.json")) as fh:
                 summary = json.load(fh)
@@ -317,6 +320,8 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             print_summary(summary, out)
             return 0
     t_start = time.perf_counter()
+    from saphari_jax.engine import parallel
+
     mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
     import jax
 
@@ -326,7 +331,8 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     groups, pc = build_groups(cfg)
     t_build = time.perf_counter() - t_start
     native = pc.backend == "native"  # host-side updates: plain arrays, no device sharding
-    _, rows, timing = runner.run_groups(groups, pc.n_tells, out, hcfg, resume_from, progress,
+    _, rows, timing = parallel.run_groups(groups, pc.n_tells, os.path.join(out, inputs.CKPT),
+                                          {"config_hash": inputs.config_hash(hcfg)}, resume_from, progress,
                                         mesh=None if native else mesh, final_eval=True)
     rows.sort(key=lambda r: (r["learner"], r["tell"]))
     timing.update(build_s=t_build, total_s=time.perf_counter() - t_start)

@@ -43,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
     from saphari_jax.cpi2 import cpi2, hyper
     from saphari_jax.demos import fit_cdmp, synthetic_demos
     from saphari_jax.envs import toy
-    from saphari_jax.learn import make_update, policy_cost
+    from saphari_jax.engine.learn import make_update, policy_cost
 
     env, basis = toy.make_env(), make_basis(10, 2.0, 0.01, 0.02)
     demo = synthetic_demos(jax.random.key(args.seed), basis.t, jnp.array(toy.X_START),
@@ -80,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
     fig.savefig(os.path.join(args.out, "learning_curve.png"), dpi=100)
     metrics = {"initial_cost": curve[0][1], "final_cost": curve[-1][1],
                "cost_ratio": curve[0][1] / curve[-1][1], "rollouts": curve[-1][0],
-               "wall_s_including_compile": wall, "curve": curve}
+               "curve": curve, "timing_s": {"total_s_including_compile": wall}}
     with open(os.path.join(args.out, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=1)
     print(f"toy: cost {curve[0][1]:.1f} -> {curve[-1][1]:.1f} ({metrics['cost_ratio']:.1f}x lower) "

@@ -1,8 +1,11 @@
 """saphari_jax: DS modulation, correlated DMPs and C-PI2 in JAX + MuJoCo MJX.
 
 The functional API, re-exported here; see each function's docstring for shapes and units.
-The maths and the engine are pure JAX; the MuJoCo parts (`envs`, `native`, `native_arm`,
-`checkpoint`) load when first used, so `import saphari_jax` imports neither MuJoCo nor MJX.
+Layers: the maths (`basis`, `cdmp`, `noise`, `cpi2`, `costs`, `modulation`, `demos`, with the
+protocols in `types`), the `engine` (rollouts, the learning loop, learners side by side,
+checkpoints, the native MuJoCo C backend) and the tasks (`envs`). The maths and the engine's
+rollout and learning loop are pure JAX; `envs` and `engine.native` load when first used, so
+`import saphari_jax` imports neither MuJoCo nor MJX.
 """
 
 import importlib
@@ -15,18 +18,17 @@ from saphari_jax.costs import (PushingWeights, path_cost, pushing_cost, pushing_
 from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper, probabilities,
                               temporal_weights, validate_hyper)
 from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
-from saphari_jax import basis, cdmp, costs, demos, learn, modulation, noise, types
+from saphari_jax import basis, cdmp, costs, demos, engine, modulation, noise, types
 from saphari_jax.modulation import (Obstacle, PointCloud, ellipsoid, gamma_params, integrate,
                                     modulated_velocity, modulation_matrix, optimal_velocity,
                                     point_cloud, quadratic_lyapunov, solve_lyapunov, sphere)
-from saphari_jax.learn import UpdateInfo, make_update, policy_cost
+from saphari_jax.engine.learn import UpdateInfo, make_update, policy_cost
 from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
-from saphari_jax.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, Trace,
+from saphari_jax.engine.rollout import (Action, Cost, Env, Obs, Policy, RolloutResult, Trace,
                                  batched_rollout, rollout)
 
 cpi2_module = importlib.import_module("saphari_jax.cpi2")  # the module (`cpi2` is the learner)
-rollout_module = importlib.import_module("saphari_jax.rollout")  # the module (`rollout` is the function)
-_LAZY = ("checkpoint", "envs", "native", "native_arm")  # submodules that import MuJoCo or NumPy I/O
+_LAZY = ("envs",)  # submodules that import MuJoCo
 
 
 def __getattr__(name):
@@ -37,7 +39,7 @@ def __getattr__(name):
 
 __all__ = [
     # submodules (one idea each; listed so the API reference documents them)
-    "basis", "cdmp", "checkpoint", "costs", "demos", "envs", "learn", "native", "native_arm", "noise", "types",
+    "basis", "cdmp", "costs", "demos", "engine", "envs", "noise", "types",
     "modulation",
     # the functional API
     "Obstacle", "PointCloud", "ellipsoid", "gamma_params", "integrate",

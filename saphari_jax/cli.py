@@ -1,23 +1,25 @@
 """`saphari-jax` command line: parses arguments and calls an experiment.
 
-Each experiment module under `experiments/` exposes `add_arguments(parser)` and
+A static table of subcommands: each names a module exposing `add_arguments(parser)` and
 `main(args) -> int`; this file only wires them up.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 
-# subcommand -> (module, one-line help)
+from benchmarks import bench
+from experiments import modulation, push, sweep, toy
+
+# subcommand -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS = {
-    "toy": ("experiments.toy", "C-PI2 on the contact-free via-point task (pure JAX, seconds)"),
-    "push": ("experiments.push", "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
-    "modulation": ("experiments.modulation", "DS modulation and the optimal modulated velocity (Fig. 1)"),
-    "sweep": ("experiments.sweep", "sweeps of exploration noise etc.: whole learners side by side, sharded"),
-    "bench": ("benchmarks.bench", "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
+    "toy": (toy, "C-PI2 on the contact-free via-point task (pure JAX, seconds)"),
+    "push": (push, "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
+    "modulation": (modulation, "DS modulation and the optimal modulated velocity (Fig. 1)"),
+    "sweep": (sweep, "sweeps of exploration noise etc.: whole learners side by side, sharded"),
+    "bench": (bench, "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
 }
 
 
@@ -56,20 +58,11 @@ class ArgumentParser(argparse.ArgumentParser):
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    modules = {}
-    for name, (modname, help_) in COMMANDS.items():
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as e:  # an experiment not built yet must not break the others
-            if e.name is None or not modname.startswith(e.name):  # the module or a parent package
-                raise
-            continue
-        modules[name] = mod
-        p = sub.add_parser(name, help=help_, description=help_)
-        mod.add_arguments(p)
+    for name, (mod, help_) in COMMANDS.items():
+        mod.add_arguments(sub.add_parser(name, help=help_, description=help_))
     args = parser.parse_args(argv)
     _enable_compilation_cache()
-    return int(modules[args.command].main(args) or 0)
+    return int(COMMANDS[args.command][0].main(args) or 0)
 
 
 if __name__ == "__main__":

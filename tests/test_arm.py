@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from saphari_jax.envs import arm
-from saphari_jax.rollout import Action, Cost, Policy, rollout
+from saphari_jax.engine.rollout import Action, Cost, Policy, rollout
 
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
 

@@ -13,9 +13,9 @@ from saphari_jax.costs import pushing_cost, pushing_weights, stiffness_eigenvalu
 from saphari_jax.cpi2 import cpi2, hyper
 from saphari_jax.demos import fit_cdmp, synthetic_demos
 from saphari_jax.envs import toy
-from saphari_jax.learn import make_update, policy_cost
+from saphari_jax.engine.learn import make_update, policy_cost
 from saphari_jax.noise import NOISE_MODELS, sample_p
-from saphari_jax.rollout import Action, Obs
+from saphari_jax.engine.rollout import Action, Obs
 
 RTOL = 1e-5  # float32 evaluation of a few exp / sums against float64
 
@@ -157,7 +157,7 @@ def test_toy_task_learns_fast():
 
 def test_diverging_rollouts_are_counted_and_ignored():
     """An exploding rollout is flagged, gets cost inf, weight 0, and theta stays finite."""
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     env, b = toy.make_env(), make_basis(10, 2.0, 0.01, 0.02)
     theta = CDMPParams(jnp.zeros((10, 2)) + jnp.array(toy.X_GOAL), jnp.tile(100.0 * jnp.eye(2), (10, 1, 1)),

@@ -7,8 +7,8 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "saphari_jax"
 MATHS = ("basis", "cdmp", "noise", "cpi2", "costs", "modulation", "demos", "types")
-NOT_IN_MATHS = ("saphari_jax.rollout", "saphari_jax.learn", "saphari_jax.native", "saphari_jax.native_arm",
-                "saphari_jax.envs", "saphari_jax.checkpoint", "experiments", "mujoco")
+NOT_IN_MATHS = ("saphari_jax.engine", "saphari_jax.envs", "saphari_jax.cli", "experiments", "benchmarks", "mujoco",
+                "matplotlib", "tqdm", "json", "csv", "os", "pathlib")
 
 
 def _module_name(path: Path) -> str:
@@ -63,6 +63,7 @@ def test_maths_imports_no_engine_env_or_io():
 def test_import_is_light():
     code = ("import sys, saphari_jax; bad = [m for m in ('mujoco', 'mujoco.rollout', 'mujoco.mjx') "
             "if m in sys.modules]; print(bad); assert not bad; assert saphari_jax.cpi2_module.__name__ == "
-            "'saphari_jax.cpi2'; assert saphari_jax.native.__name__ == 'saphari_jax.native'")
+            "'saphari_jax.cpi2'; assert saphari_jax.engine.native.__name__ == 'saphari_jax.engine.native'; "
+            "assert saphari_jax.engine.rollout.__name__ == 'saphari_jax.engine.rollout'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr

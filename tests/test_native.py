@@ -33,8 +33,8 @@ def setup():
 
 
 def test_native_matches_mjx(setup):
-    from saphari_jax.native import native_batched_rollout
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.native import native_batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
     from saphari_jax.cdmp import cdmp_policy
 
     env, basis, cost, learner, state, params, w = setup
@@ -51,7 +51,7 @@ def test_native_matches_mjx(setup):
     assert np.max(np.abs(x_n - x_m)) < MJX_POS_TOL
     assert np.max(np.abs(x_m[:, -1, 1] - x_m[:, 0, 1])) > 0.05  # it moved, pushing the box
     assert np.max(np.asarray(mjx_res.metrics["f_ext"])) > 1.0  # in contact
-    from saphari_jax.learn import total_cost
+    from saphari_jax.engine.learn import total_cost
     np.testing.assert_allclose(total_cost(nat_res), total_cost(mjx_res), rtol=MJX_COST_RTOL)
     assert not np.any(np.asarray(nat_res.diverged))
     # a second call with new data reuses the compiled functions and agrees with itself
@@ -63,7 +63,7 @@ def test_native_equals_numpy_loop_oracle(setup):
     """MuJoCo C with F = K (x_d - x) - kappa_v xd + m g in NumPy at every physics step."""
     import mujoco
     from saphari_jax.envs import pushing
-    from saphari_jax.native import native_batched_rollout
+    from saphari_jax.engine.native import native_batched_rollout
 
     import dataclasses
 
@@ -97,8 +97,8 @@ def test_native_equals_numpy_loop_oracle(setup):
 
 
 def test_native_update_shapes_match_mjx(setup):
-    from saphari_jax.learn import make_update
-    from saphari_jax.native import make_native_update
+    from saphari_jax.engine.learn import make_update
+    from saphari_jax.engine.native import make_native_update
 
     env, basis, cost, learner, state, params, w = setup
     key = jax.random.key(3)
@@ -118,8 +118,8 @@ def test_native_update_shapes_match_mjx(setup):
 
 
 def test_feedback_policy_is_refused(setup):
-    from saphari_jax.native import NativeBackendError, native_batched_rollout
-    from saphari_jax.rollout import Action, Policy
+    from saphari_jax.engine.native import NativeBackendError, native_batched_rollout
+    from saphari_jax.engine.rollout import Action, Policy
 
     env, basis, cost, learner, state, params, w = setup
 

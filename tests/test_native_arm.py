@@ -1,4 +1,4 @@
-"""The native arm backend (saphari_jax/native_arm.py) against its NumPy twin, MJX and the truth.
+"""The native arm backend (saphari_jax/engine/native/arm.py) against its NumPy twin, MJX and the truth.
 
 Oracles: `arm.native_step` (MuJoCo C stepped one physics step at a time from Python, with
 the ground-truth contact torques from the constraint forces) and, in a slow test, the MJX
@@ -14,8 +14,8 @@ import pytest
 
 from experiments import push
 from saphari_jax.envs import arm
-from saphari_jax.native import NativeBackendError, make_native_update
-from saphari_jax.native_arm import NativeArm
+from saphari_jax.engine.native import NativeBackendError, make_native_update
+from saphari_jax.engine.native.arm import NativeArm
 from test_arm import K_INIT, KAPPA_V, mjx_push_line, native_run, push_line, smooth
 
 CONFIG = arm.ArmConfig(controller="actuators", duration=3.0)

@@ -11,8 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from experiments import push, runner
-from saphari_jax import checkpoint
+from experiments import inputs, push
+from saphari_jax.engine import checkpoint
 
 # a small but complete run: 1 seed, 2 s of pushing, 20 rollouts (4 tells)
 TINY = {"seeds": [3], "total_rollouts": 20, "physics": {"duration": 2.0}, "demo_t_move": 1.5}
@@ -50,17 +50,17 @@ def test_cli_config_errors_are_one_line(capsys):
 def test_results_folder_guard(tmp_path):
     cfg = push.PushConfig.from_dict(TINY).validate().to_dict()
     other = dict(cfg, xi_x=0.5)
-    checkpoint.save(str(tmp_path / runner.CKPT), {"a": np.zeros(2)},
-                    meta={"config_hash": runner.config_hash(other), "n_done": 1, "rows": []})
-    before = (tmp_path / runner.CKPT).read_bytes()
+    checkpoint.save(str(tmp_path / inputs.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": inputs.config_hash(other), "n_done": 1, "rows": []})
+    before = (tmp_path / inputs.CKPT).read_bytes()
     with pytest.raises(ValueError, match="another run"):
-        runner.prepare_folder(str(tmp_path), cfg, resume=True)
-    checkpoint.save(str(tmp_path / runner.CKPT), {"a": np.zeros(2)},
-                    meta={"config_hash": runner.config_hash(cfg), "n_done": 1, "rows": []})
+        inputs.prepare_folder(str(tmp_path), cfg, resume=True)
+    checkpoint.save(str(tmp_path / inputs.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": inputs.config_hash(cfg), "n_done": 1, "rows": []})
     with pytest.raises(ValueError, match="--resume"):
-        runner.prepare_folder(str(tmp_path), cfg, resume=False)
-    assert runner.prepare_folder(str(tmp_path), cfg, resume=True).endswith(runner.CKPT)
-    assert before != (tmp_path / runner.CKPT).read_bytes()  # only our own writes changed it
+        inputs.prepare_folder(str(tmp_path), cfg, resume=False)
+    assert inputs.prepare_folder(str(tmp_path), cfg, resume=True).endswith(inputs.CKPT)
+    assert before != (tmp_path / inputs.CKPT).read_bytes()  # only our own writes changed it
 
 
 def test_checkpoint_round_trip_and_mismatch(tmp_path):
@@ -101,7 +101,7 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     cut = tmp_path / "cut"
     proc = subprocess.Popen(_cmd(cut, cfg_path), env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    ckpt = cut / runner.CKPT
+    ckpt = cut / inputs.CKPT
     deadline = time.time() + 600
     n_done = 0
     while time.time() < deadline and proc.poll() is None:

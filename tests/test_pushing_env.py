@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from saphari_jax.rollout import Action, Cost, Policy, batched_rollout
+from saphari_jax.engine.rollout import Action, Cost, Policy, batched_rollout
 from saphari_jax.envs import pushing
 
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch

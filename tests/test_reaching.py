@@ -9,7 +9,7 @@ import pytest
 
 from saphari_jax import modulation as mod
 from saphari_jax.envs import reaching as R
-from saphari_jax.rollout import Action, Policy, rollout
+from saphari_jax.engine.rollout import Action, Policy, rollout
 
 K = 256  # random starts and obstacle poses per batch
 # The reference keeps Gamma >= 1 of the obstacle inflated by its 3 cm margin; the mass tracks

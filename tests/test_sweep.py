@@ -13,8 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from experiments import push, runner, sweep
-from saphari_jax import checkpoint
+from experiments import inputs, push, sweep
+from saphari_jax.engine import checkpoint
 
 # 1 s of pushing, 30 rollouts (6 tells), 2 noise levels x 3 seeds = 6 learners (padded to
 # 8 on 4 devices). One noise model: one compile per process.
@@ -86,8 +86,8 @@ def test_bad_input_fails_before_any_compile(tmp_path, capsys, no_compile, cfg, a
 def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
     out = tmp_path / "out"
     other = sweep.SweepConfig.from_dict(dict(TINY, seeds=[7])).validate().hash_dict()
-    checkpoint.save(str(out / runner.CKPT), {"a": np.zeros(2)},
-                    meta={"config_hash": runner.config_hash(other), "n_done": 1, "rows": []})
+    checkpoint.save(str(out / inputs.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": inputs.config_hash(other), "n_done": 1, "rows": []})
     (out / "results.csv").write_text("another sweep's table\n")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     for extra in ((), ("--resume",)):
@@ -96,11 +96,11 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
     # the run hashes the backend it resolves "auto" to
     resolved = dict(TINY, base=dict(TINY["base"], backend=push.resolve_backend("auto")))
     mine = sweep.SweepConfig.from_dict(resolved).validate().hash_dict()
-    checkpoint.save(str(out / runner.CKPT), {"a": np.zeros(2)},
-                    meta={"config_hash": runner.config_hash(mine), "n_done": 1, "rows": []})
+    checkpoint.save(str(out / inputs.CKPT), {"a": np.zeros(2)},
+                    meta={"config_hash": inputs.config_hash(mine), "n_done": 1, "rows": []})
     rc, err = _run_main(tmp_path, capsys, TINY)  # our own checkpoint, but no --resume
     assert rc == 2 and "--resume" in err, err
-    (out / runner.CKPT).write_bytes(before[runner.CKPT])
+    (out / inputs.CKPT).write_bytes(before[inputs.CKPT])
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
@@ -118,7 +118,7 @@ def test_grid_list_and_groups():
     # the hash ignores how a setting was written down, not what it is
     a = sweep.SweepConfig.from_dict({"grid": {"xi_x": [0.01]}}).validate().hash_dict()
     b = sweep.SweepConfig.from_dict({"settings": [{"xi_x": 0.01}]}).validate().hash_dict()
-    assert runner.config_hash(a) == runner.config_hash(b)
+    assert inputs.config_hash(a) == inputs.config_hash(b)
 
 
 # --- subprocess runs of the real pushing task -------------------------------------------
@@ -161,7 +161,7 @@ def test_kill_and_resume_loses_nothing(reference):
     cut = root / "cut"
     proc = subprocess.Popen(_cmd(cut, cfg_path), env=_env(cache), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    ckpt = cut / runner.CKPT
+    ckpt = cut / inputs.CKPT
     deadline, n_done, saved = time.time() + 600, 0, []
     while time.time() < deadline and proc.poll() is None:
         if ckpt.exists():

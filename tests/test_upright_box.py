@@ -16,7 +16,7 @@ import pytest
 from experiments.push import PushConfig, build
 from saphari_jax.cdmp import CDMPParams
 from saphari_jax.envs import pushing
-from saphari_jax.native import native_batched_rollout
+from saphari_jax.engine.native import native_batched_rollout
 
 # MuJoCo C, the push's default demonstration (10 s; first contact at 1.68 s, the pusher
 # slows below 1 cm/s by 5 s):
@@ -109,7 +109,7 @@ def test_upright_pushes_like_the_free_box_in_c():
 @pytest.mark.slow
 def test_upright_mjx_matches_c():
     from saphari_jax.cdmp import cdmp_policy
-    from saphari_jax.rollout import batched_rollout
+    from saphari_jax.engine.rollout import batched_rollout
 
     cfg, env, basis, cost, params, w = _nominal("upright", duration=2.0)
     keys = jax.random.split(jax.random.key(0), 1)

@@ -224,7 +224,7 @@ def pusher_indices(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_env(config: PushingConfig = PushingConfig()) -> Env:
-    """Builds the MJX pushing task as a `saphari_jax.rollout.Env` (m = 3).
+    """Builds the MJX pushing task as a `saphari_jax.engine.rollout.Env` (m = 3).
 
     `step(state, action)` uses `action.x_d`, `action.k` and `action.kappa_v` and ignores
     `action.command` (which it re-evaluates at every substep).

@@ -18,9 +18,6 @@ writes files.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -28,88 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import inputs
-from saphari_jax import checkpoint
+from saphari_jax.engine import checkpoint
 
-CKPT = "checkpoint.npz"
 AXIS = "learners"  # mesh axis name of the learner axis
-
-
-def config_hash(cfg: dict) -> str:
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def prepare_folder(out: str, cfg: dict, resume: bool, overwrite: bool = False, outputs=(CKPT,),
-                   n_learners: int | None = None, n_tells: int | None = None) -> str | None:
-    """Checks the results folder before any compile; returns the checkpoint to resume or None.
-
-    Nothing is ever overwritten silently. Refuses (`inputs.InputError`) an `out` that is a
-    file or not writable; a folder holding any of the run's `outputs` (glob patterns, the
-    checkpoint among them) unless `resume` continues the checkpoint found there or
-    `overwrite` is set; a checkpoint of another run (another config hash), even with
-    `resume`; and a damaged checkpoint (`verify_checkpoint`; `n_learners` and `n_tells`, where
-    given, fix its row count and length). `overwrite` removes the outputs found. Once the
-    folder is accepted, temporary files a killed checkpoint write left behind are removed.
-    """
-    inputs.check_writable(out)
-    if resume and overwrite:
-        raise inputs.InputError("--resume and --overwrite exclude each other: continue the run in "
-                                f"{out!r} or replace it")
-    found = inputs.matching(out, outputs)
-    path = os.path.join(out, CKPT)
-    again = "; pass --overwrite to replace it or choose another --out"
-    if overwrite:
-        inputs.remove(out, found)
-    elif os.path.exists(path):
-        try:
-            arrays, meta = checkpoint.read(path)
-        except ValueError as e:  # a foreign or damaged file is never overwritten either
-            raise inputs.InputError(f"results folder {out!r}: {e}{again}") from None
-        if meta.get("config_hash") != config_hash(cfg):
-            raise inputs.InputError(f"results folder {out!r} holds the checkpoint of another run (config hash "
-                                    f"{meta.get('config_hash')} != {config_hash(cfg)}){again}")
-        if not resume:
-            raise inputs.InputError(f"results folder {out!r} already holds this run's checkpoint "
-                                    f"({meta.get('n_done')} updates done); pass --resume to continue it, "
-                                    "--overwrite to start afresh, or choose another --out")
-        try:
-            verify_checkpoint(arrays, meta, n_learners, n_tells)
-        except ValueError as e:
-            raise inputs.InputError(f"results folder {out!r}: checkpoint {path} is damaged ({e}){again}") from None
-    elif found:
-        raise inputs.InputError(f"results folder {out!r} holds the outputs of an earlier run "
-                                f"({', '.join(found[:4])}{', ...' if len(found) > 4 else ''}) and no checkpoint "
-                                f"to {'resume' if resume else 'continue'}; pass --overwrite to replace them or "
-                                "choose another --out")
-    checkpoint.remove_orphans(out)
-    return path if os.path.exists(path) else None
-
-
-def verify_checkpoint(arrays: dict, meta: dict, n_learners: int | None = None, n_tells: int | None = None) -> None:
-    """Raises ValueError unless a checkpoint's content is one a run of this module wrote.
-
-    Learner states must be finite (the rollout buffer excepted: it keeps failed rollouts'
-    infinite costs, marked invalid); `n_done` is an int in [1, n_tells] and `rows` holds
-    `n_done` rows per learner. Shapes and dtypes are checked against the learners' states
-    when the run loads it (`checkpoint.load`).
-    """
-    for k, a in arrays.items():
-        if np.issubdtype(a.dtype, np.floating) and ".buffer." not in k and not np.all(np.isfinite(a)):
-            raise ValueError(f"{k} holds {int(np.sum(~np.isfinite(a)))} non-finite value(s)")
-    n_done, rows = meta.get("n_done"), meta.get("rows")
-    top = n_tells if n_tells is not None else float("inf")
-    if not (isinstance(n_done, int) and not isinstance(n_done, bool) and 1 <= n_done <= top):
-        raise ValueError(f"n_done = {n_done!r}; allowed: an int in [1, {top}]")
-    if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)):
-        raise ValueError("its rows are not a list of objects")
-    if n_learners is not None and len(rows) != n_done * n_learners:
-        raise ValueError(f"{len(rows)} rows for {n_done} updates of {n_learners} learner(s); expected "
-                         f"{n_done * n_learners}")
-
-
-def updates_done(path: str) -> int:
-    """Updates a (verified) checkpoint holds."""
-    return int(checkpoint.read(path)[1]["n_done"])
 
 
 class Group(NamedTuple):
@@ -192,8 +110,8 @@ def _placer(mesh):
 def run_groups(
     groups: list[Group],
     n_tells: int,
-    out: str,
-    cfg: dict,
+    ckpt: str,
+    meta: dict,
     resume_from: str | None = None,
     progress: bool = True,
     mesh=None,
@@ -205,7 +123,9 @@ def run_groups(
     Args:
       groups: learner groups; group g's update is compiled once for its S_g learners.
       n_tells: number of `tell` calls (rollouts = n_tells * (K - sigma)).
-      out, cfg: results folder and the run's config (hashed into the checkpoint).
+      ckpt: the checkpoint file written after every update (atomic, `checkpoint.save`).
+      meta: what else goes into the checkpoint's meta (e.g. the run's config hash), next to
+        `n_done` and `rows`.
       resume_from: checkpoint path from `prepare_folder`, or None.
       progress: show a tqdm bar over updates with the current best cost.
       mesh: optional `jax.sharding.Mesh` with axis "learners": shard every group over it.
@@ -294,8 +214,7 @@ def run_groups(
             timing["updates_timed"] += 1
         rows += new_rows
         if writer:
-            checkpoint.save(os.path.join(out, CKPT), tree_of(host_states),
-                            meta={"config_hash": config_hash(cfg), "n_done": n + 1, "rows": rows})
+            checkpoint.save(ckpt, tree_of(host_states), meta={**meta, "n_done": n + 1, "rows": rows})
         best = min((r["cost"] for r in new_rows if np.isfinite(r["cost"])), default=float("nan"))
         bar.set_postfix(best_cost=f"{best:.4g}")
     bar.close()
@@ -318,8 +237,8 @@ def run_learners(
     seeds: list[int],
     labels: list[dict],
     n_tells: int,
-    out: str,
-    cfg: dict,
+    ckpt: str,
+    meta: dict,
     resume_from: str | None = None,
     progress: bool = True,
     place: Callable[[Any], Any] | None = None,
@@ -332,7 +251,7 @@ def run_learners(
       (final states (host), all rows, timing dict with a scalar first_call_s).
     """
     out_states, rows, timing = run_groups(
-        [Group(update, states, cost_params, list(seeds), list(labels), batched_update)], n_tells, out, cfg,
+        [Group(update, states, cost_params, list(seeds), list(labels), batched_update)], n_tells, ckpt, meta,
         resume_from, progress, mesh=mesh, place=place)
     timing["first_call_s"] = timing["first_call_s"][0] if timing["first_call_s"] else None
     return out_states[0], rows, timing

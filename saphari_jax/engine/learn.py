@@ -5,7 +5,7 @@ sweep of whole learners in one batched call.
 """
 
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from saphari_jax.cdmp import CDMPParams, cdmp_policy
 from saphari_jax.cpi2 import CPI2, CPI2Info, CPI2State
 from saphari_jax.basis import Basis
-from saphari_jax.rollout import Cost, Env, rollout
+from saphari_jax.engine.rollout import Cost, Env, rollout
 
 
 class UpdateInfo(NamedTuple):
@@ -89,14 +89,57 @@ def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: boo
         raise ValueError(f"make_update: env.n_steps={env.n_steps} != basis N={basis.h.shape[0]}")
     policy = cdmp_policy(basis)
     roll = jax.vmap(lambda pp, cp, k: rollout(env, policy, cost, pp, cp, k), in_axes=(0, None, 0))
-    n_new = learner.n_new
 
     def update(state: CPI2State, cost_params: Any, key: jax.Array):
-        k_ask, k_roll = jax.random.split(key)
-        theta = state.theta
-        params, state = learner.ask(k_ask, state)
-        batch = with_mean_policy(params, theta) if evaluate else params
-        res = roll(batch, cost_params, jax.random.split(k_roll, n_new + int(evaluate)))
-        return tell_batch(learner, state, params, res, evaluate)
+        params, state, batch, keys = ask_batch(learner, state, key, evaluate)
+        return tell_batch(learner, state, params, roll(batch, cost_params, keys), evaluate)
+
+    return update
+
+
+def ask_batch(learner: CPI2, state: CPI2State, key: jax.Array, evaluate: bool):
+    """The rollouts one update runs: `ask`'s K - sigma CDMPs, plus the noise-free one last if `evaluate`.
+
+    Returns (params, state, batch, keys): ask's params and state, the batch to roll out
+    (K - sigma + evaluate, ...) and one rollout key per element of it.
+    """
+    k_ask, k_roll = jax.random.split(key)
+    theta = state.theta
+    params, state = learner.ask(k_ask, state)
+    batch = with_mean_policy(params, theta) if evaluate else params
+    return params, state, batch, jax.random.split(k_roll, learner.n_new + int(evaluate))
+
+
+def make_host_update(learner: CPI2, prepare: Callable, simulate: Callable, score: Callable,
+                     evaluate: bool = True, batched: bool = False) -> Callable:
+    """`make_update`'s loop around physics stepped outside JAX: ask_batch -> simulate -> tell_batch.
+
+    Args:
+      learner: the C-PI2 learner.
+      prepare: (batch, keys) -> what `simulate` needs (traceable, e.g. control schedules).
+      simulate: host function, prepare's output (leading axes (S,) n_roll with `batched`)
+        -> observations (arrays with the same leading axes).
+      score: (cost_params, observations, prepare's output) -> RolloutResult of one
+        learner's n_roll rollouts (traceable).
+      evaluate, batched: as `make_update`; with `batched` every input carries a leading
+        S axis (S learners, as `jax.vmap(make_update(...))` takes them) and `simulate`
+        sees all S n_roll rollouts at once.
+
+    Returns a host-side `update(state, cost_params, key) -> (state, UpdateInfo)` drawing the
+    same keys as `make_update`'s.
+    """
+    def ask_one(state, key):
+        params, state, batch, keys = ask_batch(learner, state, key, evaluate)
+        return params, state, prepare(batch, keys)
+
+    def tell_one(state, params, cost_params, obs, prepared):
+        return tell_batch(learner, state, params, score(cost_params, obs, prepared), evaluate)
+
+    ask = jax.jit(jax.vmap(ask_one) if batched else ask_one)
+    tell = jax.jit(jax.vmap(tell_one) if batched else tell_one)
+
+    def update(state: CPI2State, cost_params, key):
+        params, state, prepared = ask(state, key)
+        return tell(state, params, cost_params, simulate(prepared), prepared)
 
     return update

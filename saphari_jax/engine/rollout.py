@@ -61,10 +61,8 @@ def rollout(
         obs_next = env.observe(state)
         t_next = (i + 1).astype(obs_next.x.dtype) * env.dt
         obs_next = obs_next._replace(xdd=(obs_next.xd - obs.xd) / env.dt, t=t_next)
-        q, metrics = cost.step(cost_params, obs_next, action)
-        ctrl = 0.5 * action.command @ r_weight @ action.command  # Eq. (14)
-        finite = jnp.all(jnp.isfinite(obs_next.x)) & jnp.all(jnp.isfinite(obs_next.xd))
-        bad = bad | ~finite | jnp.any(jnp.abs(obs_next.x) > env.bound)
+        q, ctrl, metrics, bad_i = step_terms(cost, cost_params, r_weight, obs_next, action, env.bound)
+        bad = bad | bad_i
         out = (q, ctrl, metrics, (obs_next, action) if trace else None)
         return (state, pstate, obs_next, bad), out
 
@@ -74,17 +72,41 @@ def rollout(
     (_, _, obs_n, bad), (q, ctrl, metrics, tr) = jax.lax.scan(
         body, carry0, jnp.arange(env.n_steps)
     )
+    return finish(cost, cost_params, obs_n, q, ctrl, metrics, bad, Trace(*tr) if trace else None)
+
+
+def step_terms(cost: Cost, cost_params: Any, r_weight: jax.Array, obs_next: Obs, action: Action, bound: float):
+    """The scoring of one control step i, shared by every backend.
+
+    Returns (q_i, ctrl_i, metrics_i, bad_i): the state cost of obs_{i+1}, the control cost
+    of action_i, the cost's metrics, and whether obs_{i+1} is non-finite or beyond `bound`.
+    """
+    q, metrics = cost.step(cost_params, obs_next, action)
+    ctrl = 0.5 * action.command @ r_weight @ action.command  # Eq. (14)
+    finite = jnp.all(jnp.isfinite(obs_next.x)) & jnp.all(jnp.isfinite(obs_next.xd))
+    return q, ctrl, metrics, ~finite | jnp.any(jnp.abs(obs_next.x) > bound)
+
+
+def finish(cost: Cost, cost_params: Any, obs_n: Obs, q, ctrl, metrics, bad, trace: Trace | None = None
+           ) -> RolloutResult:
+    """A rollout's `RolloutResult` from its per-step terms: phi = cost.terminal(obs_N), inf if it diverged."""
     phi = cost.terminal(cost_params, obs_n)
     bad = bad | ~jnp.isfinite(phi) | ~jnp.all(jnp.isfinite(q))
     phi = jnp.where(bad, jnp.inf, phi)
-    return RolloutResult(
-        q=q,
-        ctrl=ctrl,
-        phi=phi,
-        metrics=metrics,
-        diverged=bad,
-        trace=Trace(*tr) if trace else None,
-    )
+    return RolloutResult(q=q, ctrl=ctrl, phi=phi, metrics=metrics, diverged=bad, trace=trace)
+
+
+def score(cost: Cost, cost_params: Any, obs: Obs, action: Action, bound: float, trace: bool = False
+          ) -> RolloutResult:
+    """One recorded rollout's `RolloutResult`, with `rollout`'s scoring (`step_terms`, `finish`).
+
+    For simulators that step physics outside JAX (the native backend): `obs` holds
+    obs_1 .. obs_N and `action` action_0 .. action_{N-1}, every leaf with a leading N.
+    """
+    r_weight = cost.control_weight(cost_params)
+    q, ctrl, metrics, bad = jax.vmap(lambda o, a: step_terms(cost, cost_params, r_weight, o, a, bound))(obs, action)
+    obs_n = jax.tree.map(lambda a: a[-1], obs)
+    return finish(cost, cost_params, obs_n, q, ctrl, metrics, jnp.any(bad), Trace(obs, action) if trace else None)
 
 
 def batched_rollout(

@@ -1,0 +1,256 @@
+"""Native CPU backend: CDMP rollouts in MuJoCo C via `mujoco.rollout`, scored and learned in JAX.
+
+A CDMP's x_d(t), K(t) and kappa_v(t) are functions of time only (eqs. 12-13), so a
+rollout is an open-loop impedance schedule that MuJoCo's actuators can follow at every
+physics step. Per rollout batch:
+
+1. the schedules and their actuator controls are computed in JAX from the policy
+   parameters (`Schedule`);
+2. a simulator (`pushing.NativePushing`, `arm.NativeArm`; `make_simulator`) steps them with
+   `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
+3. the rollouts are scored by the engine's own scoring (`rollout.score`), and learning
+   runs the engine's own loop (`learn.make_host_update`), so MJX and native differ only in
+   who steps the physics.
+
+Physics is float64 (MuJoCo C); costs follow JAX's default dtype. Policies whose x_d or K
+depend on the state (a DS modulation policy) cannot run here and are refused with
+`NativeBackendError`: they need the MJX backend (`saphari_jax.engine.rollout.batched_rollout`).
+The 7-DoF arm needs its "actuators" controller (the impedance run by MuJoCo's actuators).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from saphari_jax.basis import Basis
+from saphari_jax.cdmp import CDMPParams, cdmp_policy
+from saphari_jax.cpi2 import CPI2
+from saphari_jax.engine import learn
+from saphari_jax.engine.rollout import score
+from saphari_jax.types import Action, Cost, Obs, Policy, RolloutResult
+
+ASYM_TOL = 1e-9  # relative |K - K^T| above which K is refused: the actuators realise symmetric K
+# config class name -> (module, simulator class): simulators load when first used
+SIMULATORS = {"PushingConfig": ("saphari_jax.engine.native.pushing", "NativePushing"),
+              "ArmConfig": ("saphari_jax.engine.native.arm", "NativeArm")}
+
+
+class NativeBackendError(ValueError):
+    """A policy or setting the native backend cannot run (use the MJX backend)."""
+
+
+class Schedule(NamedTuple):
+    """A rollout's open-loop impedance schedule (leaves with a leading N)."""
+
+    x_d: jax.Array  # (N, 3) m
+    k: jax.Array  # (N, 3, 3) N/m
+    kappa_v: jax.Array  # (N,) N s/m
+    ctrl: jax.Array  # (N, nu) native controls per control step (held over the substeps)
+    feedback: jax.Array  # () bool: x_d, K or kappa_v changed with the observation
+    asym: jax.Array  # () max |K - K^T| / max(1, |K|)
+
+
+def _schedule_fn(policy: Policy, n_steps: int, controls: Callable, x0, dtype) -> Callable:
+    """(params, key) -> Schedule, evaluating `policy` on two different fake observations.
+
+    controls: (x_d (3,), k (3, 3), kappa_v ()) -> the simulator's ctrl of one control step.
+    """
+
+    def fake(scale):
+        v = jnp.full((3,), scale, dtype)
+        return Obs(x=x0 + v, xd=v, xdd=v, f_ext=10.0 * v, t=jnp.zeros((), dtype))
+
+    def one(params, key):
+        pstate = policy.init(params, key)
+
+        def body(carry, i):
+            pa, pb = carry
+            obs_a, obs_b = fake(0.0), fake(0.1)
+            a, pa = policy.act(params, pa, i, obs_a._replace(t=i * 0.0))
+            b, pb = policy.act(params, pb, i, obs_b._replace(t=i * 0.0))
+            diff = (jnp.any(a.x_d != b.x_d) | jnp.any(a.k != b.k)
+                    | jnp.any(jnp.asarray(a.kappa_v) != jnp.asarray(b.kappa_v)))
+            return (pa, pb), (a.x_d, a.k, jnp.asarray(a.kappa_v, dtype), diff)
+
+        _, (x_d, k, kv, diff) = jax.lax.scan(body, (pstate, pstate), jnp.arange(n_steps))
+        ctrl = jax.vmap(controls)(x_d, k, kv)
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(k)))
+        asym = jnp.max(jnp.abs(k - jnp.swapaxes(k, -1, -2))) / scale
+        return Schedule(x_d, k, kv, ctrl, jnp.any(diff), asym)
+
+    return one
+
+
+def _check(feedback, asym) -> None:
+    if np.any(np.asarray(feedback)):
+        raise NativeBackendError(
+            "this policy's x_d, K or kappa_v depend on the observed state (state feedback every "
+            "step, e.g. DS modulation): the native backend replays open-loop impedance schedules "
+            "only; run it on the MJX backend (saphari_jax.engine.rollout.batched_rollout / learn.make_update)")
+    if np.any(np.asarray(asym) > ASYM_TOL):
+        raise NativeBackendError(
+            f"stiffness K(t) is not symmetric (max relative |K - K^T| = {float(np.max(asym)):.3g}); "
+            "the native actuators realise symmetric K only; use the MJX backend")
+
+
+def _score_fn(cost: Cost, dt: float, bound: float, trace: bool, obs_type=Obs) -> Callable:
+    """(cost_params, obs, sched) -> one rollout's `RolloutResult`, scored by `rollout.score`.
+
+    `obs` holds x, xd (N+1, 3), f_ext (N, 3) and any extra per-step field of `obs_type`.
+    """
+
+    def one(cost_params, obs: dict, sched: Schedule) -> RolloutResult:
+        x, xd, f_ext = obs["x"], obs["xd"], obs["f_ext"]
+        extra = {k: v for k, v in obs.items() if k not in ("x", "xd", "f_ext")}
+        n = f_ext.shape[0]
+        t = (jnp.arange(1, n + 1)).astype(x.dtype) * dt
+        obs = obs_type(x=x[1:], xd=xd[1:], xdd=(xd[1:] - xd[:-1]) / dt, f_ext=f_ext, t=t, **extra)
+        command = (jnp.einsum("nij,nj->ni", sched.k, sched.x_d - x[:-1])
+                   - sched.kappa_v[:, None] * xd[:-1])  # Eq. (11), as the policy saw obs_i
+        action = Action(x_d=sched.x_d, k=sched.k, command=command, kappa_v=sched.kappa_v)
+        return score(cost, cost_params, obs, action, bound, trace)
+
+    return one
+
+
+def _dtype():
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
+def make_simulator(config, nthread: Optional[int] = None):
+    """The simulator of a config: `NativePushing` for a `PushingConfig`, `NativeArm` for an `ArmConfig`.
+
+    Raises:
+      NativeBackendError: an arm config whose controller is not "actuators".
+      TypeError: any other config.
+    """
+    import importlib
+
+    name = type(config).__name__
+    if name not in SIMULATORS:
+        raise TypeError(f"native backend: config must be one of {sorted(SIMULATORS)}, got {name}")
+    if getattr(config, "controller", "actuators") != "actuators":
+        raise NativeBackendError(
+            f"ArmConfig.controller = {config.controller!r}: the native backend runs the arm's "
+            "'actuators' controller only (the impedance law inside MuJoCo); pass "
+            "ArmConfig(controller='actuators') or use the MJX backend")
+    module, cls = SIMULATORS[name]
+    return getattr(importlib.import_module(module), cls)(config, nthread)
+
+
+def _n_steps_check(name: str, config, basis: Basis) -> None:
+    if config.n_steps != basis.h.shape[0]:
+        raise ValueError(f"{name}: config.n_steps={config.n_steps} != basis N={basis.h.shape[0]}")
+
+
+def _observe(sim, sched: Schedule, lead: tuple, dtype) -> dict:
+    """Simulates the schedules (leading axes `lead`) and returns the observations, reshaped back."""
+    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
+    states, sens = sim.simulate(flat(sched.ctrl))
+    obs = sim.observations(states, sens, jax.tree.map(flat, sched))
+    return {k: jnp.asarray(v.reshape(lead + v.shape[1:]), dtype) for k, v in obs.items()}
+
+
+def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Policy] = None,
+                           trace: bool = False, nthread: Optional[int] = None
+                           ) -> Callable[[Any, Any, jax.Array], RolloutResult]:
+    """Native counterpart of `batched_rollout(make_env(config), cdmp_policy(basis), cost)`.
+
+    Args:
+      config: the task, a `PushingConfig` or an `ArmConfig` with controller "actuators"
+        (its n_steps must equal the basis' N).
+      basis: the CDMP basis.
+      cost: the task cost.
+      policy: defaults to `cdmp_policy(basis)`; any other policy must be open-loop in
+        (x_d, K, kappa_v) (checked every call; else `NativeBackendError`).
+      trace: also return per-step traces.
+      nthread: worker threads of `mujoco.rollout` (default: all cores).
+
+    Returns:
+      A host-side (not jittable) `f(policy_params, cost_params, keys) -> RolloutResult`
+      with the same leaves and shapes as the MJX engine's; `policy_params`, `keys` carry a
+      leading K axis, `cost_params` is shared.
+    """
+    _n_steps_check("native_batched_rollout", config, basis)
+    sim = make_simulator(config, nthread)
+    check = policy is not None
+    policy = policy if policy is not None else cdmp_policy(basis)
+    dtype = _dtype()
+    sched_one = _schedule_fn(policy, config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    sched_b = jax.jit(jax.vmap(sched_one))
+    res_b = jax.jit(jax.vmap(_score_fn(cost, config.dt, config.bound, trace, sim.obs_type),
+                             in_axes=(None, 0, 0)))
+
+    def f(policy_params, cost_params, keys) -> RolloutResult:
+        s = sched_b(policy_params, keys)
+        _check(s.feedback if check else False, s.asym)
+        return res_b(cost_params, _observe(sim, s, s.kappa_v.shape[:-1], dtype), s)
+
+    f.sim = sim
+    return f
+
+
+def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None, sim=None) -> Callable:
+    """Native counterpart of `jit(vmap(lambda th, cp: learn.policy_cost(env, basis, cost, th, cp, key0, trace=True)))`.
+
+    Returns a host-side `evaluate(theta, cost_params) -> (total cost (S,), RolloutResult)`
+    for S noise-free CDMPs `theta` and S cost parameter sets, with traces. `sim`: reuse a
+    simulator of the same config (e.g. `make_native_update(...).sim`) instead of building one.
+    """
+    _n_steps_check("make_native_eval", config, basis)
+    sim = sim if sim is not None else make_simulator(config, nthread)
+    dtype = _dtype()
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    result_one = _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
+
+    @jax.jit
+    def schedules(theta):
+        params = CDMPParams(theta.theta_x[:, None], theta.theta_p[:, None], theta.kappa_v)
+        keys = jax.random.split(jax.random.key(0), theta.kappa_v.shape[0])  # unused by CDMPs
+        return jax.vmap(sched_one)(params, keys)
+
+    @jax.jit
+    def results(cost_params, obs, sched):
+        res = jax.vmap(result_one)(cost_params, obs, sched)
+        return learn.total_cost(res), res
+
+    def evaluate(theta: CDMPParams, cost_params):
+        sched = schedules(theta)
+        _check(False, sched.asym)
+        return results(cost_params, _observe(sim, sched, sched.kappa_v.shape[:-1], dtype), sched)
+
+    evaluate.sim = sim
+    return evaluate
+
+
+def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate: bool = True,
+                       batched: bool = False, nthread: Optional[int] = None) -> Callable:
+    """Native counterpart of `learn.make_update(learner, make_env(config), basis, cost, evaluate)`.
+
+    `config`: a `PushingConfig` or an `ArmConfig` with controller "actuators". Returns a
+    host-side `update(state, cost_params, key) -> (state, UpdateInfo)` with the same key use,
+    shapes and results as the MJX update (up to physics rounding). With `batched=True`,
+    `state`, `cost_params` and `key` carry a leading S axis (S learners, as
+    `jax.vmap(make_update(...))` takes them) and all S (K - sigma + evaluate) rollouts run in
+    one `mujoco.rollout` call across the threads.
+    """
+    _n_steps_check("make_native_update", config, basis)
+    sim = make_simulator(config, nthread)
+    dtype = _dtype()
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    score_one = _score_fn(cost, config.dt, config.bound, False, sim.obs_type)
+
+    def simulate(sched: Schedule) -> dict:
+        _check(False, sched.asym)
+        return _observe(sim, sched, sched.kappa_v.shape[:-1], dtype)  # lead (S, n_roll) or (n_roll,)
+
+    update = learn.make_host_update(
+        learner, jax.vmap(sched_one), simulate,
+        lambda cp, obs, sched: jax.vmap(score_one, in_axes=(None, 0, 0))(cp, obs, sched),
+        evaluate=evaluate, batched=batched)
+    update.sim = sim
+    return update
