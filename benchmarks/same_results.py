@@ -24,7 +24,7 @@ RUNS = {
 }
 TABLES = {"push": ["updates.csv", "traces.csv", "metrics.json"], "sweep": ["results.csv", "summary.json"],
           "toy": ["metrics.json"], "modulation": ["metrics.json"]}
-TIMING = ("timing_s", "timing")
+TIMING = ("timing_s", "timing", "wall_s_including_compile")
 
 
 def run(folder: str) -> int:

@@ -18,32 +18,11 @@ import sys
 
 import numpy as np
 
+from saphari_jax.config import InputError, is_int, is_real, json_kind as _json_kind, short_repr  # noqa: F401
+
 CKPT = "checkpoint.npz"  # a run's checkpoint in its results folder
 EXIT_REFUSED = 2  # exit code of a refused input (argparse's own)
 MAX_SEED = 10**9  # random seeds stay int32 (the demonstrations draw from 10000 + seed)
-
-
-class InputError(ValueError):
-    """A refused input. `field` names it (None for problems not tied to one field)."""
-
-    def __init__(self, message: str, field: str | None = None):
-        super().__init__(message)
-        self.field = field
-
-
-def short_repr(v, limit: int = 80) -> str:
-    """repr of a value as the user wrote it (tuples as lists), cut to `limit` characters."""
-    r = repr(list(v) if isinstance(v, tuple) else v)
-    return r if len(r) <= limit else r[:limit - 3] + "..."
-
-
-def is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def is_real(v) -> bool:
-    """A finite int or float (bools are not numbers here; NaN and inf are refused)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class Fields:
@@ -108,11 +87,6 @@ def one_line_errors(command: str):
                 return EXIT_REFUSED
         return run
     return wrap
-
-
-def _json_kind(v) -> str:
-    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
-        type(v), "a number")
 
 
 def read_json_object(path: str, what: str) -> dict:

@@ -15,7 +15,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -23,6 +22,8 @@ import time
 import numpy as np
 
 from experiments import inputs, report
+from saphari_jax import config
+from saphari_jax.config import setting
 from saphari_jax.engine import parallel
 
 
@@ -34,57 +35,62 @@ OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_c
            "ext_force*.png", "ext_torque*.png", "stiffness*.png", inputs.CKPT)
 
 
+SWEEP = dict(sweep=True)  # a sweep axis: the value lives in the learner's arrays (no recompile)
+
+
 @dataclasses.dataclass(frozen=True)
 class PushConfig:
-    """The embedded default config: the paper's settings (Sec. 2.4) where it gives them."""
+    """The embedded default config: the paper's settings (Sec. 2.4) where it gives them.
 
-    seeds: tuple = (0, 1, 2, 3, 4)  # one whole learner per seed (demo, noise)
-    # rollouts per learner; K + k (K - sigma) for an integer k. The paper's Fig. 3 is after 150;
-    # 1000 are needed to reach it here (README, 'Where the limit lies')
-    total_rollouts: int = 1000
-    n_rollouts: int = 10  # K
-    n_reuse: int = 5  # sigma
-    xi_x: float = 0.04  # m, attractor exploration std (the paper: 0.01; README, 'Where the limit lies')
-    p_factor: float = 0.02  # stiffness exploration std / initial stiffness
-    decay: float = 0.99  # per-update noise decay
-    h_lambda: float = 10.0  # sensitivity regulation (the paper does not give it; PI2's 10)
-    noise_model: str = "psd"  # "psd" (the paper's) or "sym_proj"
-    per_step_noise: bool = False  # the paper holds noise constant over a rollout
-    n_basis: int = 10  # p
-    basis_variance: float = 0.3  # s^2, Sigma^T
-    kappa_init: float = 400.0  # N/m, initial stiffness (single demonstration)
-    kappa_v: float = 40.0  # N s/m, damping
-    demo_t_start: float = 0.5  # s, planned start of the movement: the demonstration starts and eq. (24)'s window opens
-    demo_t_move: float = 4.5  # s, demonstration reach duration (about 0.1 m/s over 0.44 m)
-    w_acc: float = 1e3
-    w_gain: float = 5.0
-    w_ext: float = 8e3
-    w_vel: float = 7e5
-    w_move: float = 5e4
-    w_goal: float = 5e5
-    # per m, final box distance from where a pusher resting at the goal leaves it; not in
-    # the paper's cost (0); the "edge" scene leaves the learner no way past the box anyway
-    w_obj: float = 0.0
-    v_target: float = 0.1  # m/s in x2
-    # eq. (24): "window" (v_target during the planned movement, costs.planned_window) or
-    # "short_of_goal" (v_target while the end-effector is short of the goal)
-    target: str = "window"
-    robot: str = "pusher"  # "pusher" (floating, fast) or "arm" (7-DoF, T_ext from joint torques)
-    # "auto" (native when JAX's default device is a CPU, else mjx), "mjx" (any device) or
-    # "native" (MuJoCo C across CPU threads; with robot "arm" it runs the arm's "actuators"
-    # controller, which physics_config() then selects by default)
-    backend: str = "auto"
-    physics: dict = dataclasses.field(default_factory=dict)  # PushingConfig / ArmConfig overrides
+    Every field declares its unit, range and help (`saphari_jax.config.setting`); that one
+    declaration is its check, its `--flag` on `push` and `sweep`, and its JSON key.
+    """
+
+    seeds: tuple = setting((0, 1, 2, 3, 4), "random seeds, one whole learner each (demonstration, noise)",
+                           kind="ints", lo=0, hi=inputs.MAX_SEED)
+    # the paper's Fig. 3 is after 150; 1000 are needed to reach it here (README, 'Where the limit lies')
+    total_rollouts: int = setting(1000, "rollouts per learner, K + k (K - sigma) for an int k", kind="int",
+                                  lo=2, hi=MAX_ROLLOUTS, aliases=("--rollouts",))
+    n_rollouts: int = setting(10, "K, rollouts per update", kind="int", lo=2, hi=MAX_ROLLOUTS)
+    n_reuse: int = setting(5, "sigma, rollouts reused from the previous update", kind="int", lo=0, hi=MAX_ROLLOUTS)
+    xi_x: float = setting(0.04, "attractor exploration std (the paper: 0.01; README, 'Where the limit lies')",
+                          unit="m", lo=0, hi=1, **SWEEP)
+    p_factor: float = setting(0.02, "stiffness exploration std / initial stiffness", lo=0, hi=1, **SWEEP)
+    decay: float = setting(0.99, "per-update noise decay", lo=0, hi=1, lo_open=True, **SWEEP)
+    h_lambda: float = setting(10.0, "sensitivity regulation h_lambda of eq. (17) (the paper does not give it; "
+                              "PI2's 10)", lo=0, hi=1e3, lo_open=True, **SWEEP)
+    noise_model: str = setting("psd", "stiffness exploration: psd (the paper's) or sym_proj",
+                               choices=("psd", "sym_proj"), **SWEEP)
+    per_step_noise: bool = setting(False, "new noise every step (the paper holds it over a rollout)", kind="bool")
+    n_basis: int = setting(10, "p, Gaussian basis functions", kind="int", lo=3, hi=1000)
+    basis_variance: float = setting(0.3, "Sigma^T, basis width", unit="s^2", lo=1e-6, hi=100)
+    kappa_init: float = setting(400.0, "initial stiffness (single demonstration)", unit="N/m", lo=0, hi=1e5)
+    kappa_v: float = setting(40.0, "damping", unit="N s/m", lo=0, hi=1e4)
+    demo_t_start: float = setting(0.5, "planned start of the movement: the demonstration starts and eq. (24)'s "
+                                  "window opens", unit="s", lo=0, hi=100)
+    demo_t_move: float = setting(4.5, "demonstration reach duration (about 0.1 m/s over 0.44 m)", unit="s",
+                                 lo=1e-3, hi=100)
+    w_acc: float = setting(1e3, "eq. (22) weight on ||xdd||", unit="per m/s^2", lo=0, **SWEEP)
+    w_gain: float = setting(5.0, "eq. (22) weight on the sum of stiffness eigenvalues", unit="per N/m", lo=0, **SWEEP)
+    w_ext: float = setting(8e3, "eq. (22) weight on ||T_ext||", unit="per N (pusher) or N m (arm)", lo=0, **SWEEP)
+    w_vel: float = setting(7e5, "eqs. (22), (24) weight on the velocity error g", unit="per m/s", lo=0, **SWEEP)
+    w_move: float = setting(5e4, "eq. (23) weight on the final ||xd||", unit="per m/s", lo=0, **SWEEP)
+    w_goal: float = setting(5e5, "eq. (23) weight on the final goal distance", unit="per m", lo=0, **SWEEP)
+    w_obj: float = setting(0.0, "weight of the final box distance from where a pusher resting at the goal "
+                           "leaves it; 0 = the paper's cost, which never mentions the box", unit="per m", lo=0, **SWEEP)
+    v_target: float = setting(0.1, "target speed in x2 of eq. (24)", unit="m/s", lo=0, hi=10, **SWEEP)
+    target: str = setting("window", "eq. (24): v_target during the planned movement (window) or while the "
+                          "end-effector is short of the goal (short_of_goal)", choices=("window", "short_of_goal"))
+    robot: str = setting("pusher", "pusher (floating, fast) or arm (7-DoF, T_ext from joint torques)",
+                         choices=tuple(sorted(ROBOTS)))
+    backend: str = setting("auto", "auto (native when JAX's default device is a CPU, else mjx), mjx (any "
+                           "device) or native (MuJoCo C across CPU threads)", choices=BACKENDS)
+    physics: dict = setting({}, "PushingConfig (pusher) or ArmConfig (arm) overrides", kind="object", flag=False)
 
     @classmethod
     def from_dict(cls, d: dict) -> "PushConfig":
         """A config from a dict of field values (e.g. JSON); unknown keys are refused, values by `validate`."""
-        inputs.object_of(d, "PushConfig fields")
-        inputs.unknown_keys(d, [f.name for f in dataclasses.fields(cls)])
-        d = dict(d)
-        if isinstance(d.get("seeds"), list):
-            d["seeds"] = tuple(d["seeds"])
-        return cls(**d)
+        return config.from_dict(cls, d, "PushConfig fields")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -92,38 +98,27 @@ class PushConfig:
         return d
 
     def validate(self) -> "PushConfig":
-        """Checks every field (host only, nothing built); raises `inputs.InputError` naming the first bad one."""
-        f = inputs.Fields(self)
-        f.seeds("seeds")
-        f.integer("n_rollouts", 2, MAX_ROLLOUTS)
+        """Checks every field (host only, nothing built); raises `config.InputError` naming the first bad one."""
+        config.check(self)
         k = self.n_rollouts
         reuse = [s for s in range(k // 2 + 1) if k % (k - s) == 0]  # K - sigma must divide K
-        f.check("n_reuse", inputs.is_int(self.n_reuse) and self.n_reuse in reuse,
-                f"an int sigma <= K/2 with K - sigma dividing K = {k}: one of {reuse}")
-        new = k - self.n_reuse
-        t = self.total_rollouts
-        f.check("total_rollouts", inputs.is_int(t) and k <= t <= MAX_ROLLOUTS and (t - k) % new == 0,
-                f"an int K + k (K - sigma) >= {k} (K = {k}, sigma = {self.n_reuse}, k = 0, 1, ...), "
-                f"at most {MAX_ROLLOUTS}")
-        for name, lo, hi in (("xi_x", 0, 1), ("p_factor", 0, 1), ("decay", 1e-9, 1), ("h_lambda", 1e-9, 1e3),
-                             ("basis_variance", 1e-6, 100), ("kappa_init", 0, 1e5), ("kappa_v", 0, 1e4),
-                             ("demo_t_start", 0, 100), ("demo_t_move", 1e-3, 100), ("v_target", 0, 10)):
-            f.num(name, lo, hi)
-        for name in ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj"):
-            f.num(name, 0, math.inf, allowed="a finite number >= 0")
-        f.choice("target", ("window", "short_of_goal"))
-        f.choice("noise_model", ("psd", "sym_proj"))
-        f.flag("per_step_noise")
-        f.integer("n_basis", 3, 1000)
-        f.choice("robot", sorted(ROBOTS))
-        f.choice("backend", BACKENDS)
-        f.check("physics", isinstance(self.physics, dict), "an object of PushingConfig (pusher) or ArmConfig "
-                "(arm) fields")
+        if self.n_reuse not in reuse:
+            config.refuse("n_reuse", self.n_reuse, f"an int sigma <= K/2 with K - sigma dividing K = {k}: one of {reuse}")
+        t, new = self.total_rollouts, k - self.n_reuse
+        if not (k <= t and (t - k) % new == 0):
+            config.refuse("total_rollouts", t, f"an int K + k (K - sigma) >= {k} (K = {k}, sigma = {self.n_reuse}, "
+                          f"k = 0, 1, ...), at most {MAX_ROLLOUTS}")
         if self.backend == "native" and self.physics.get("controller", "actuators") != "actuators":
-            f.refuse("physics.controller", "'actuators' on backend 'native' (the impedance inside MuJoCo; "
-                     "'projected' needs backend mjx)", value=self.physics["controller"])
+            config.refuse("physics.controller", self.physics["controller"], "'actuators' on backend 'native' (the "
+                          "impedance inside MuJoCo; 'projected' needs backend mjx)")
         self.physics_config()  # validates the physics overrides
         return self
+
+    def hyper(self, dtype=None):
+        """The learner's `CPI2Hyper` (arrays; a sweep stacks one per learner)."""
+        from saphari_jax.cpi2 import hyper
+
+        return hyper(self.xi_x, self.p_factor, self.decay, self.h_lambda, dtype=dtype)
 
     def env_module(self):
         """The env module of `robot` (pushing or arm); both expose the same API."""
@@ -140,13 +135,13 @@ class PushConfig:
         physics = dict(self.physics)
         for name, v in physics.items():  # names: the env's own checks compare them with a dict's keys
             if isinstance(fields[name].default, str) and not isinstance(v, str):
-                inputs.Fields(self).refuse(f"physics.{name}", f"a string, e.g. {fields[name].default!r}", value=v)
+                config.refuse(f"physics.{name}", v, f"a string, e.g. {fields[name].default!r}")
         if self.robot == "arm" and "controller" not in physics and resolve_backend(self.backend) == "native":
             physics.setdefault("controller", "actuators")  # the only arm controller native runs
         try:
             return cls(**physics).validate()
         except ValueError as e:  # the env's "PushingConfig.box_mass = ..." reads "physics.box_mass = ..." here
-            raise inputs.InputError(str(e).replace(f"{cls.__name__}.", "physics.", 1)) from None
+            raise config.InputError(str(e).replace(f"{cls.__name__}.", "physics.", 1)) from None
 
     @property
     def n_tells(self) -> int:
@@ -167,27 +162,47 @@ def resolve_backend(backend: str) -> str:
     return "native" if jax.default_backend() == "cpu" else "mjx"
 
 
+# physics fields with a flag of their own on push and sweep (the rest: --config / physics)
+PHYSICS_FLAGS = {
+    "scene": dict(choices=["edge", "cube"], help="edge (default: a box guided along a fenced table edge) or cube "
+                  "(the open-table 2 kg cube, for comparison); README, 'The pushing scene'"),
+    "box_joint": dict(choices=["free", "upright"], help="the pusher's box: free (default) or upright (no tipping, "
+                      "one foot contact: faster physics; README, 'Upright box')"),
+    "precision": dict(choices=["float32", "float64"], help="MJX precision (default float64; the native backend "
+                      "is always float64)"),
+    "duration": dict(type=float, metavar="S", help="s, rollout length (default 10)"),
+}
+
+
+def add_config_flags(p: argparse.ArgumentParser, axes: bool = False) -> None:
+    """The flags of every PushConfig field and of `PHYSICS_FLAGS`; shared by push and sweep."""
+    config.add_flags(p, PushConfig, axes=axes)
+    for name, kw in PHYSICS_FLAGS.items():
+        p.add_argument(config.flag_name(name), dest=f"physics_{name}", **kw)
+
+
+def flag_values(args) -> dict:
+    """PushConfig overrides the flags give: fields by name, physics fields under "physics"."""
+    d = config.given(args, PushConfig)
+    physics = {k: getattr(args, f"physics_{k}") for k in PHYSICS_FLAGS if getattr(args, f"physics_{k}", None) is not None}
+    if physics:
+        d["physics"] = physics
+    return d
+
+
+def merge(d: dict, flags: dict) -> dict:
+    """A config dict with flag values over it (physics merged key by key where both are objects)."""
+    out = {**d, **{k: v for k, v in flags.items() if k != "physics"}}
+    if "physics" in flags:
+        base = d.get("physics", {})
+        out["physics"] = {**base, **flags["physics"]} if isinstance(base, dict) else base  # else refused later
+    return out
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/push", help="results folder (default: %(default)s)")
     p.add_argument("--config", help="JSON file of PushConfig fields overriding the embedded defaults")
-    p.add_argument("--seeds", type=int, nargs="+", help="random seeds (one learner each)")
-    p.add_argument("--rollouts", type=int, help=f"total rollouts per learner, K + k (K - sigma), at most "
-                   f"{MAX_ROLLOUTS} (default {PushConfig.total_rollouts})")
-    p.add_argument("--noise-model", choices=["psd", "sym_proj"])
-    p.add_argument("--robot", choices=sorted(ROBOTS), help="pusher (default) or the 7-DoF arm")
-    p.add_argument("--backend", choices=list(BACKENDS),
-                   help="auto (default: native on a CPU, mjx on a GPU), mjx (any device) or native (MuJoCo C "
-                        "on the CPU's threads)")
-    p.add_argument("--w-obj", type=float, help="weight (per m) of the final box distance from its goal; "
-                   "0 = the paper's cost (default), which never mentions the box")
-    p.add_argument("--box-joint", choices=["free", "upright"],
-                   help="the pusher's box: free (default) or upright (no tipping, one foot contact: "
-                        "faster physics; README, 'Upright box')")
-    p.add_argument("--scene", choices=["edge", "cube"],
-                   help="edge (default: a box guided along a fenced table edge) or cube (the open-table "
-                        "2 kg cube, for comparison); README, 'The pushing scene'")
-    p.add_argument("--precision", choices=["float32", "float64"],
-                   help="MJX precision (physics.precision; default float64, the native backend is always float64)")
+    add_config_flags(p)
     add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness for each random seed")
@@ -204,20 +219,10 @@ def add_folder_arguments(p: argparse.ArgumentParser) -> None:
                         "holding any is refused)")
 
 
-# command-line flag -> config field; None values (flag not given) leave the config's value
-FLAGS = {"seeds": "seeds", "rollouts": "total_rollouts", "noise_model": "noise_model", "robot": "robot",
-         "backend": "backend", "w_obj": "w_obj"}
-PHYSICS_FLAGS = ("box_joint", "precision", "scene")  # flags that set a physics field of the same name
-
-
 def config_from_args(args) -> PushConfig:
     """The embedded defaults, then the --config file, then the flags; validated."""
     d = inputs.read_json_object(args.config, "PushConfig fields") if args.config else {}
-    d.update({field: getattr(args, flag) for flag, field in FLAGS.items() if getattr(args, flag, None) is not None})
-    physics = {k: getattr(args, k) for k in PHYSICS_FLAGS if getattr(args, k, None) is not None}
-    if physics and isinstance(d.get("physics", {}), dict):  # anything else is refused by validate
-        d["physics"] = {**d.get("physics", {}), **physics}
-    return PushConfig.from_dict(d).validate()
+    return PushConfig.from_dict(merge(d, flag_values(args))).validate()
 
 
 def start_goal(cfg: PushConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -257,7 +262,7 @@ def build(cfg: PushConfig):
 
     from saphari_jax.basis import make_basis
     from saphari_jax.costs import pushing_cost
-    from saphari_jax.cpi2 import cpi2, hyper, validate_hyper
+    from saphari_jax.cpi2 import cpi2
     from saphari_jax.cdmp import validate_params
     from saphari_jax.demos import fit_cdmp, synthetic_demos
     pushing = cfg.env_module()
@@ -276,8 +281,7 @@ def build(cfg: PushConfig):
         th = fit_cdmp(demo, basis, kappa_init=cfg.kappa_init, kappa_v=cfg.kappa_v)
         validate_params(th, n_basis=cfg.n_basis, m=3)
         thetas.append(th)
-    h = hyper(cfg.xi_x, cfg.p_factor, cfg.decay, cfg.h_lambda, dtype=basis.h.dtype)
-    validate_hyper(h)
+    h = cfg.hyper(basis.h.dtype)
     stack = lambda *xs: jnp.stack(xs)  # noqa: E731
     theta_b = jax.tree.map(stack, *thetas)
     states = jax.vmap(learner.init, in_axes=(0, None))(theta_b, h)

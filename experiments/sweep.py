@@ -42,11 +42,10 @@ import time
 import numpy as np
 
 from experiments import inputs, push, report
+from saphari_jax import config
 
-HYPER = ("xi_x", "p_factor", "decay", "h_lambda")  # into CPI2Hyper (arrays)
-WEIGHTS = ("w_acc", "w_gain", "w_ext", "w_vel", "w_move", "w_goal", "w_obj", "v_target")  # PushingWeights
-SWEEPABLE = HYPER + ("noise_model",) + WEIGHTS
-NOISE_MODELS = ("psd", "sym_proj")
+# the PushConfig fields a sweep may vary: CPI2Hyper and PushingWeights values (arrays) and noise_model
+SWEEPABLE = tuple(k for k, s in config.settings(push.PushConfig).items() if s.sweep)
 TOP_KEYS = ("base", "grid", "settings", "seeds")
 # what a sweep writes into its folder
 OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", inputs.CKPT)
@@ -157,17 +156,9 @@ class SweepConfig:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/sweep", help="results folder (default: %(default)s)")
     p.add_argument("--config", help="JSON sweep config: {base, grid | settings, seeds}")
-    for k in HYPER + WEIGHTS:
-        p.add_argument("--" + k.replace("_", "-"), type=float, nargs="+", metavar="V",
-                       help=f"values of {k} (an axis of the grid)")
-    p.add_argument("--noise-model", nargs="+", choices=list(NOISE_MODELS), help="noise models (static: one compile each)")
-    p.add_argument("--seeds", type=int, nargs="+", help="seeds: every setting runs once per seed")
+    push.add_config_flags(p, axes=True)  # push's flags; the swept fields take one or more values
     p.add_argument("--zip", action="store_true",
                    help="pair the grid's axes element-wise (an explicit list) instead of crossing them")
-    p.add_argument("--rollouts", type=int, help="total rollouts per learner (base total_rollouts; default 150)")
-    p.add_argument("--duration", type=float, help="s, rollout length (base physics.duration; default 10)")
-    p.add_argument("--precision", choices=["float32", "float64"],
-                   help="MJX precision (base physics.precision; default float64)")
     p.add_argument("--base", action="append", default=[], metavar="KEY=JSON",
                    help="override one PushConfig field, e.g. --base demo_t_move=0.8 (repeatable)")
     push.add_folder_arguments(p)
@@ -183,9 +174,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args) -> SweepConfig:
-    """The --config file (or an empty sweep), then the flags: base fields, grid axes, seeds; validated."""
+    """The --config file (or an empty sweep), then the flags: base fields, grid axes, seeds; validated.
+
+    A swept field's flag (`--xi-x 0.01 0.02`) is a grid axis; any other PushConfig flag sets
+    the base; `--seeds` sets the sweep's seeds.
+    """
     d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config else {}
     cfg = SweepConfig.from_dict(d)
+    flags = push.flag_values(args)
+    seeds = flags.pop("seeds", None)
+    axes = {k: list(flags.pop(k)) for k in SWEEPABLE if k in flags}
     if isinstance(cfg.base, dict):  # anything else is refused by validate
         base = dict(cfg.base)
         for item in args.base:
@@ -197,18 +195,11 @@ def config_from_args(args) -> SweepConfig:
                 base[k] = json.loads(v)
             except json.JSONDecodeError:
                 base[k] = v
-        if args.rollouts is not None:
-            base["total_rollouts"] = args.rollouts
-        for k in ("duration", "precision"):  # physics fields
-            physics = base.get("physics") or {}
-            if getattr(args, k) is not None and isinstance(physics, dict):
-                base["physics"] = {**physics, k: getattr(args, k)}
-        cfg = dataclasses.replace(cfg, base=base)
-    axes = {k: list(getattr(args, k)) for k in SWEEPABLE if getattr(args, k, None) is not None}
+        cfg = dataclasses.replace(cfg, base=push.merge(base, flags))
     if axes and isinstance(cfg.grid, dict):
         cfg = dataclasses.replace(cfg, grid={**cfg.grid, **axes})
-    if args.seeds is not None:
-        cfg = dataclasses.replace(cfg, seeds=tuple(args.seeds))
+    if seeds is not None:
+        cfg = dataclasses.replace(cfg, seeds=tuple(seeds))
     if args.zip and isinstance(cfg.grid, dict) and all(isinstance(v, (list, tuple)) for v in cfg.grid.values()):
         # (any other grid is refused by validate as it stands)
         if cfg.settings is not None:
@@ -256,12 +247,12 @@ def build_groups(cfg: SweepConfig):
     import jax
     import jax.numpy as jnp
 
-    from saphari_jax.cpi2 import CPI2Hyper, validate_hyper
     from saphari_jax.engine import parallel
     from saphari_jax.engine.learn import make_update
 
     labels = cfg.learners()
     models = list(dict.fromkeys(lab["noise_model"] for lab in labels))
+    stack = lambda *a: jnp.stack(a)  # noqa: E731
     groups = []
     for model in models:
         labs = [lab for lab in labels if lab["noise_model"] == model]
@@ -271,18 +262,17 @@ def build_groups(cfg: SweepConfig):
         dt = basis.h.dtype
         idx = np.asarray([seeds.index(lab["seed"]) for lab in labs])
         theta = jax.tree.map(lambda a: a[idx], theta_b)
-        h = CPI2Hyper(*(jnp.asarray([lab[k] for lab in labs], dt) for k in HYPER))
-        validate_hyper(h)
+        learner_cfgs = [cfg.push_config(cfg.setting_list()[lab["setting"]]) for lab in labs]
+        h = jax.tree.map(stack, *(c.hyper(dt) for c in learner_cfgs))
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
-        ws = [push.make_weights(dataclasses.replace(pc, **{k: lab[k] for k in WEIGHTS}), dt) for lab in labs]
-        w = jax.tree.map(lambda *a: jnp.stack(a), *ws)
+        w = jax.tree.map(stack, *(push.make_weights(c, dt) for c in learner_cfgs))
         batched = None
         if pc.backend == "native":  # all S_g learners in one mujoco.rollout call per update
             from saphari_jax.engine.native import make_native_update
 
             batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True)
         groups.append(parallel.Group(make_update(learner, env, basis, cost), states, w,
-                                   [lab["seed"] for lab in labs], labs, batched_update=batched))
+                                     [lab["seed"] for lab in labs], labs, batched_update=batched))
     return groups, pc
 
 
@@ -333,7 +323,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     native = pc.backend == "native"  # host-side updates: plain arrays, no device sharding
     _, rows, timing = parallel.run_groups(groups, pc.n_tells, os.path.join(out, inputs.CKPT),
                                           {"config_hash": inputs.config_hash(hcfg)}, resume_from, progress,
-                                        mesh=None if native else mesh, final_eval=True)
+                                          mesh=None if native else mesh, final_eval=True)
     rows.sort(key=lambda r: (r["learner"], r["tell"]))
     timing.update(build_s=t_build, total_s=time.perf_counter() - t_start)
     devices = {"backend": jax.default_backend(), "n_devices": jax.device_count(),

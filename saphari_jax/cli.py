@@ -56,10 +56,10 @@ class ArgumentParser(argparse.ArgumentParser):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0], allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (mod, help_) in COMMANDS.items():
-        mod.add_arguments(sub.add_parser(name, help=help_, description=help_))
+        mod.add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
     args = parser.parse_args(argv)
     _enable_compilation_cache()
     return int(COMMANDS[args.command][0].main(args) or 0)

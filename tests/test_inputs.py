@@ -136,7 +136,7 @@ SWEEP_CFG = ["sweep", "--out", "{out}", "--no-progress", "--config", "{cfg}"]
 CASES = [
     # push: command-line flags
     Case("rollouts-zero", PUSH + ["--rollouts", "0"], r"^saphari-jax push: error: total_rollouts = 0 is out of range"),
-    Case("rollouts-cap", PUSH + ["--rollouts", "100010"], r"total_rollouts = 100010 .*at most 100000"),
+    Case("rollouts-cap", PUSH + ["--rollouts", "100010"], r"total_rollouts = 100010 .*100000"),
     Case("rollouts-float-flag", PUSH + ["--rollouts", "20.5"], r"--rollouts: invalid int value: '20.5'"),
     Case("seeds-duplicate", PUSH + ["--seeds", "0", "0"], r"seeds = \[0, 0\] .*distinct"),
     Case("seeds-negative", PUSH + ["--seeds", "-1"], r"seeds = \[-1\]"),

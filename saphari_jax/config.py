@@ -1,0 +1,191 @@
+"""One typed config layer: every field of a config dataclass declares its unit, range and help.
+
+A field is declared once, with `setting(default, help, unit=..., lo=..., hi=...)`; from
+that one declaration come its default, its check (`check`), its command-line flag
+(`add_flags`: ``--xi-x`` for field ``xi_x``) and its reading from JSON (`from_dict`).
+Checks run on the host before anything is built or compiled; a refusal is an `InputError`
+whose message is one line naming the field, the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from typing import Any
+
+KINDS = ("real", "int", "bool", "str", "ints", "object")  # what a field holds (JSON types in brackets:
+# a finite number, an integer, true/false, a string, a list of distinct integers, an object)
+
+
+class InputError(ValueError):
+    """A refused input. `field` names it (None for problems not tied to one field)."""
+
+    def __init__(self, message: str, field: str | None = None):
+        super().__init__(message)
+        self.field = field
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """What one config field holds: kind, unit, range or choices, help; `sweep`: a sweep axis."""
+
+    help: str
+    kind: str = "real"
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple = ()
+    sweep: bool = False
+    flag: bool = True  # has a command-line flag
+    aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
+
+    def allowed(self) -> str:
+        if self.choices:
+            return str(list(self.choices))
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "object":
+            return "an object"
+        if self.kind == "str":
+            return "a string"
+        unit = f" {self.unit}" if self.unit else ""
+        if self.kind == "real" and self.hi is None and self.lo is not None:
+            return f"a finite number {'>' if self.lo_open else '>='} {_num(self.lo)}{unit}"
+        lo = "-inf" if self.lo is None else _num(self.lo)
+        hi = "inf" if self.hi is None else _num(self.hi)
+        what = {"real": "a number", "int": "an int", "ints": "a non-empty list of distinct ints"}[self.kind]
+        if self.kind == "ints":
+            return f"{what} in [{lo}, {hi}]"
+        return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}]{unit}"
+
+    def ok(self, v) -> bool:
+        if self.choices:
+            return isinstance(v, str) and v in self.choices
+        if self.kind == "bool":
+            return isinstance(v, bool)
+        if self.kind == "str":
+            return isinstance(v, str)
+        if self.kind == "object":
+            return isinstance(v, dict)
+        if self.kind == "ints":
+            return (isinstance(v, (list, tuple)) and len(v) > 0 and all(self._in(s, is_int) for s in v)
+                    and len(set(v)) == len(v))
+        return self._in(v, is_int if self.kind == "int" else is_real)
+
+    def _in(self, v, typed) -> bool:
+        if not typed(v):
+            return False
+        above = self.lo is None or (v > self.lo if self.lo_open else v >= self.lo)
+        return above and (self.hi is None or v <= self.hi)
+
+
+def setting(default: Any, help: str, **kw) -> Any:
+    """A dataclass field with its `Setting` (a list or dict default is copied per instance)."""
+    if kw.get("choices"):
+        kw.setdefault("kind", "str")
+    meta = {"setting": Setting(help, **kw)}
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def settings(cls) -> dict[str, Setting]:
+    """name -> Setting of every declared field of a config class (or instance)."""
+    return {f.name: f.metadata["setting"] for f in dataclasses.fields(cls) if "setting" in f.metadata}
+
+
+def is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def is_real(v) -> bool:
+    """A finite int or float (bools are not numbers here; NaN and inf are refused)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def short_repr(v, limit: int = 80) -> str:
+    """repr of a value as the user wrote it (tuples as lists), cut to `limit` characters."""
+    r = repr(list(v) if isinstance(v, tuple) else v)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def refuse(name: str, value, allowed: str, prefix: str = "") -> None:
+    """Raises the one-line `InputError`: ``{prefix}{name} = value is out of range; allowed: ...``."""
+    raise InputError(f"{prefix}{name} = {short_repr(value)} is out of range; allowed: {allowed}", field=name)
+
+
+def check(cfg, prefix: str = "") -> None:
+    """Checks every declared field of `cfg` against its `Setting`, in declaration order."""
+    for name, s in settings(cfg).items():
+        v = getattr(cfg, name)
+        if not s.ok(v):
+            refuse(name, v, s.allowed(), prefix)
+
+
+def from_dict(cls, d, what: str):
+    """`cls(**d)` for a JSON object `d` of `cls`'s fields; a non-object or unknown keys are refused.
+
+    Lists become tuples where the field's default is a tuple. Values are checked by `check`.
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"the config is {json_kind(d)}; allowed: an object of {what}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(fields), key=str)
+    if unknown:
+        raise InputError(f"unknown key(s) {unknown}; allowed: {sorted(fields)}")
+    d = {k: tuple(v) if isinstance(v, list) and isinstance(fields[k].default, tuple) else v
+         for k, v in d.items()}
+    return cls(**d)
+
+
+def json_kind(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), "a number")
+
+
+def flag_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _num(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _bool(text: str) -> bool:
+    t = text.lower()
+    if t in ("true", "1", "yes", "on"):
+        return True
+    if t in ("false", "0", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+
+
+def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=()) -> None:
+    """One flag per declared field of `cls` (``--xi-x`` for ``xi_x``), default None (not given).
+
+    With `axes`, fields whose `Setting.sweep` is set take one or more values (a sweep axis).
+    """
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for name, s in settings(cls).items():
+        if not s.flag or name in skip:
+            continue
+        typ = str if s.choices else {"real": float, "int": int, "ints": int, "bool": _bool}.get(s.kind, str)
+        many = s.kind == "ints" or (axes and s.sweep)
+        default = defaults[name]
+        shown = list(default) if isinstance(default, tuple) else default
+        extra = "; one or more values, a sweep axis" if axes and s.sweep else ""
+        parser.add_argument(flag_name(name), *s.aliases, dest=name, type=typ, nargs="+" if many else None,
+                            choices=list(s.choices) or None, metavar=None if s.choices else "V",
+                            help=f"{s.help} (default {shown}; allowed: {s.allowed()}{extra})")
+
+
+def given(args: argparse.Namespace, cls) -> dict:
+    """The fields of `cls` that flags set (those left None were not given)."""
+    out = {}
+    for name in settings(cls):
+        v = getattr(args, name, None)
+        if v is not None:
+            out[name] = tuple(v) if isinstance(v, list) and settings(cls)[name].kind == "ints" else v
+    return out
