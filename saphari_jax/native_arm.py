@@ -1,7 +1,7 @@
 """Native CPU backend for the 7-DoF arm: its "actuators" controller stepped by `mujoco.rollout`.
 
 The arm's Cartesian impedance with `ArmConfig.controller = "actuators"` is run by MuJoCo's
-own actuators (site transmissions, gravcomp, joint damping; `envs/arm.py`), so a CDMP's
+own actuators (site transmissions, gravcomp, joint damping; `envs.arm.model`), so a CDMP's
 open-loop schedule x_d(t), K(t), kappa_v(t) becomes 15 controls per control step, held over
 the substeps, exactly as the MJX env holds them. `mujoco.rollout` steps the rollouts over
 threads and records, per physics step, the state and one joint-actuator-force sensor per

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import arm_twins
 from saphari_jax.envs import arm
 from saphari_jax.rollout import Action, Cost, Policy, rollout
 
@@ -76,9 +77,9 @@ def native_run(config, x_d):
     out = {n: [] for n in ("x", "f", "tau_est", "tau_true", "qpos", "rot_err")}
     for xd in x_d:
         f, te, tt = arm.native_step(m, d, xd, k, KAPPA_V, config, ix)
-        x, _ = arm.native_observe(m, d, ix)
+        x, _ = arm_twins.native_observe(m, d, ix)
         r = d.site_xmat[ix.site].reshape(3, 3)
-        for n, v in zip(out, (x, f, te, tt, d.qpos.copy(), np.linalg.norm(arm._rot_error(r, arm.R_DES)))):
+        for n, v in zip(out, (x, f, te, tt, d.qpos.copy(), np.linalg.norm(arm.rot_error(r, arm.R_DES)))):
             out[n].append(v)
     return {n: np.array(v) for n, v in out.items()}
 
