@@ -1,7 +1,8 @@
 """`saphari-jax modulation`: DS modulation and the optimal modulated velocity (Sec. 1, Fig. 1).
 
 For the paper's A (eq. 1) and sphere (r = 0.1, c = [0.2, 0.01, 0.1]) writes into --out:
-fig1a.png (plain modulated flow: 3-D trajectory and |p| over time, the periodic orbit),
+fig1a.png (plain modulated flow: the 3-D trajectory, whole and close to the obstacle, to
+equal scale on every axis, and |p| over time: the periodic orbit),
 fig1b.png (optimal modulated velocity: convergence) and metrics.json.
 
 Why every start shows the orbit: at the goal M(0) != I (Gamma(0) = 5 for the paper's
@@ -89,6 +90,29 @@ def _surface_distance(ps, c, r):
     return np.linalg.norm(ps - c, axis=-1) - r
 
 
+def _cube(pts: np.ndarray, margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Equal limits (lo, hi) (3,) m around pts (n, 3) m: a cube centred on their range, its
+    side the largest span plus `margin` of it each way."""
+    lo, hi = pts.min(0), pts.max(0)
+    mid, half = 0.5 * (lo + hi), (0.5 + margin) * float((hi - lo).max())
+    return mid - half, mid + half
+
+
+def _scene(ax, sph, traj, half: int, t_half: float, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Draws the sphere (sph: x, y, z grids, m), the trajectory traj (T, 3) m split at index
+    `half` (time t_half, s) into transient and tail, and the goal, inside the limits lo, hi
+    (3,) m (points outside are left out) in a cubic box: a metre is as long on every axis."""
+    shown = np.where(np.all((traj >= lo) & (traj <= hi), axis=1, keepdims=True), traj, np.nan)
+    ax.plot_surface(*sph, color="tab:red", alpha=0.35, linewidth=0)
+    ax.plot(*shown[:half + 1].T, lw=0.6, color="0.6", label="transient")
+    ax.plot(*shown[half:].T, lw=1.0, color="tab:blue", label=f"t > {t_half:.0f} s")
+    ax.scatter(0, 0, 0, color="tab:green", marker="*", s=60, label="goal")
+    ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    ax.legend(loc="upper left", fontsize=7)
+
+
 @inputs.one_line_errors("modulation")
 def main(args) -> int:
     check_args(args)
@@ -164,31 +188,26 @@ def main(args) -> int:
 
     u, w = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
     sph = [c[0] + r * np.cos(u) * np.sin(w), c[1] + r * np.sin(u) * np.sin(w), c[2] + r * np.cos(w)]
+    sph_pts = np.stack(sph, -1).reshape(-1, 3)
+    goal = np.asarray(p_hat)[None]
     for name, traj, title in (("fig1a.png", ps, "plain modulated DS: periodic orbit"),
                               ("fig1b.png", ps_o, f"optimal modulated velocity ({args.constraint})")):
-        fig = plt.figure(figsize=(11, 4.5))
-        ax = fig.add_subplot(1, 2, 1, projection="3d")
-        ax.plot_surface(*sph, color="tab:red", alpha=0.35, linewidth=0)
+        fig = plt.figure(figsize=(15, 4.8))
         half = len(traj) // 2
-        ax.plot(*traj[:half + 1].T, lw=0.6, color="0.6", label="transient")
-        ax.plot(*traj[half:].T, lw=1.0, color="tab:blue", label=f"t > {ts[half]:.0f} s")
-        tail = np.concatenate([traj[half:], np.stack(sph, -1).reshape(-1, 3)])
-        lo, hi = tail.min(0), tail.max(0)
-        pad = 0.05 * (hi - lo).max()
-        ax.set_xlim(lo[0] - pad, hi[0] + pad), ax.set_ylim(lo[1] - pad, hi[1] + pad)
-        ax.set_zlim(lo[2] - pad, hi[2] + pad)
-        ax.scatter(0, 0, 0, color="tab:green", marker="*", s=60, label="goal")
-        ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
-        ax.set_title(title)
-        ax.legend(loc="upper left", fontsize=7)
-        ax2 = fig.add_subplot(1, 2, 2)
+        views = (("whole run", traj), (f"close-up: obstacle, goal and t > {ts[half]:.0f} s", traj[half:]))
+        for i, (sub_title, shown) in enumerate(views):
+            ax = fig.add_subplot(1, 3, i + 1, projection="3d")
+            _scene(ax, sph, traj, half, ts[half], *_cube(np.concatenate([shown, sph_pts, goal])))
+            ax.set_title(sub_title, fontsize=10)
+        ax2 = fig.add_subplot(1, 3, 3)
         ax2.plot(ts, np.linalg.norm(traj, axis=1), lw=0.8)
         ax2.set_xlabel("t [s]"), ax2.set_ylabel("|p| [m]")
         if name == "fig1b.png":
             ax2.set_yscale("log")
         elif period is not None:
-            ax2.set_title(f"period T = {period:.3f} s")
+            ax2.set_title(f"period T = {period:.3f} s", fontsize=10)
         ax2.grid(alpha=0.3)
+        fig.suptitle(title)
         fig.tight_layout()
         fig.savefig(os.path.join(args.out, name), dpi=120)
         plt.close(fig)
