@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from saphari_jax import modulation as mod
+from compile_log import compiles
 
 # Two float64 implementations of the same closed forms differ only by rounding, amplified by
 # the conditioning of the KKT denominators (|P g|^2 can be ~1e-3 |g|^2 at random points).
@@ -384,9 +385,12 @@ def test_dimension_mismatch_and_hurwitz():
 
 def test_new_obstacle_data_does_not_recompile():
     fn = jax.jit(lambda obs, p: mod.modulated_velocity(-p, obs, p))
-    fn(mod.sphere([0.2, 0.0, 0.0], 0.1), jnp.ones(3))
-    fn(mod.sphere([0.3, 0.1, 0.0], 0.05, rho=2.0, margin=0.01), jnp.ones(3) * 0.5)
-    assert fn._cache_size() == 1
+    with compiles() as first:
+        jax.block_until_ready(fn(mod.sphere([0.2, 0.0, 0.0], 0.1), jnp.ones(3)))
+    obs, p = mod.sphere([0.3, 0.1, 0.0], 0.05, rho=2.0, margin=0.01), jnp.ones(3) * 0.5
+    with compiles() as again:
+        jax.block_until_ready(fn(obs, p))
+    assert first.backend >= 1 and again.backend == 0 and not again.logged, again.logged
 
 
 def test_gamma_fn_footnote():

@@ -12,6 +12,7 @@ import pytest
 
 from saphari_jax.engine.rollout import Action, Cost, Policy, batched_rollout
 from saphari_jax.envs import pushing
+from compile_log import compiles
 
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # a first batched CPU compile once hung on a futex with async dispatch
 
@@ -152,10 +153,11 @@ def test_f_ext_sign_and_box_moves_forward(oracle):
 
 def test_no_recompile_on_new_data(oracle):
     run = oracle["run"]
-    before = run._cache_size()
     state = oracle["env"].reset(jax.random.PRNGKey(1))
-    jax.block_until_ready(run(state, oracle["xd"] + 1e-3, 30.0))  # new values, same shapes
-    assert run._cache_size() == before
+    xd = oracle["xd"] + 1e-3
+    with compiles() as c:
+        jax.block_until_ready(run(state, xd, 30.0))  # new values, same shapes
+    assert c.backend == 0 and not c.logged, c.logged
 
 
 @pytest.mark.slow

@@ -10,6 +10,7 @@ import pytest
 from saphari_jax import modulation as mod
 from saphari_jax.envs import reaching as R
 from saphari_jax.engine.rollout import Action, Policy, rollout
+from compile_log import compiles
 
 K = 256  # random starts and obstacle poses per batch
 # The reference keeps Gamma >= 1 of the obstacle inflated by its 3 cm margin; the mass tracks
@@ -55,12 +56,12 @@ def test_no_penetration_and_goal_reached(runner, speed):
 
 def test_second_batch_does_not_recompile(runner):
     env, _, params, keys = _batch(K, 0.0)
-    runner(params, keys)
-    n0 = runner._cache_size()
+    jax.block_until_ready(runner(params, keys))
     env, _, params2, keys2 = _batch(K, 0.1, key=7)
     params2 = params2._replace(k=params2.k * 1.5, kappa_v=params2.kappa_v * 1.2)  # gains are data
-    res = runner(params2, keys2)
-    assert runner._cache_size() == n0
+    with compiles() as c:
+        res = jax.block_until_ready(runner(params2, keys2))
+    assert c.backend == 0 and not c.logged, c.logged
     assert R.summarize(res)["n_contacts"] == 0
 
 

@@ -6,50 +6,16 @@ the "Compiling ..." records that `jax.log_compiles()` writes to the "jax" logger
 must show both, so a hook that stopped reporting fails the test instead of passing it.
 """
 
-import contextlib
-import logging
-
 import jax
 import jax.numpy as jnp
 import pytest
 
 import saphari_jax as sj
 from saphari_jax import envs
+from compile_log import compiles
 
-BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
 DURATION = 1.0  # s, toy rollout (N = 100 control steps)
 DT = 0.01  # s
-
-
-class _Compiles(logging.Handler):
-    """Collects the "Compiling ..." log records and backend compile events of a window."""
-
-    def __init__(self):
-        super().__init__(logging.DEBUG)
-        self.logged, self.backend = [], 0
-
-    def emit(self, record):
-        msg = record.getMessage()
-        if msg.startswith("Compiling"):
-            self.logged.append(msg[:120])
-
-    def on_event(self, event, duration_secs, **kwargs):
-        del duration_secs, kwargs
-        self.backend += event == BACKEND_COMPILE
-
-
-@contextlib.contextmanager
-def compiles():
-    """Yields a `_Compiles` filled with what JAX compiles inside the `with` block."""
-    rec, log = _Compiles(), logging.getLogger("jax")
-    log.addHandler(rec)
-    jax.monitoring.register_event_duration_secs_listener(rec.on_event)
-    try:
-        with jax.log_compiles(True):
-            yield rec
-    finally:
-        jax.monitoring.unregister_event_duration_listener(rec.on_event)
-        log.removeHandler(rec)
 
 
 def _stack(trees):
