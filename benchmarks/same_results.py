@@ -4,8 +4,10 @@
     python -m benchmarks.same_results compare A B    # exit 0 when every table matches
 
 `run` writes DIR/{push,sweep,toy,modulation} with the `saphari-jax` command of the checkout
-it runs from. `compare` reads the CSV tables byte for byte and the metrics JSON files
-without their timing fields (`timing_s`, `timing`), and prints each difference.
+it runs from. `compare` reads the CSV tables byte for byte and the JSON files without their
+timing fields (`TIMING`) and without the echo of the config (`CONFIG`: a new config field
+with its default changes the echo, not the behaviour), and prints the config keys that
+differ for information.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ RUNS = {
 TABLES = {"push": ["updates.csv", "traces.csv", "metrics.json"], "sweep": ["results.csv", "summary.json"],
           "toy": ["metrics.json"], "modulation": ["metrics.json"]}
 TIMING = ("timing_s", "timing", "wall_s_including_compile")
+CONFIG = ("config", "sweep")
 
 
 def run(folder: str) -> int:
@@ -38,9 +41,9 @@ def run(folder: str) -> int:
     return 0
 
 
-def _strip(d):
+def _strip(d, drop=TIMING + CONFIG):
     if isinstance(d, dict):
-        return {k: _strip(v) for k, v in d.items() if k not in TIMING}
+        return {k: _strip(v, drop) for k, v in d.items() if k not in drop}
     if isinstance(d, list):
         return [_strip(v) for v in d]
     return d
@@ -53,7 +56,13 @@ def compare(a: str, b: str) -> int:
             pa, pb = os.path.join(a, name, f), os.path.join(b, name, f)
             if f.endswith(".json"):
                 with open(pa) as fa, open(pb) as fb:
-                    same = _strip(json.load(fa)) == _strip(json.load(fb))
+                    ja, jb = json.load(fa), json.load(fb)
+                same = _strip(ja) == _strip(jb)
+                for key in CONFIG:
+                    ca, cb = ja.get(key) or {}, jb.get(key) or {}
+                    if isinstance(ca, dict) and isinstance(cb, dict) and ca != cb:
+                        keys = sorted(k for k in set(ca) | set(cb) if ca.get(k) != cb.get(k))
+                        print(f"      {name}/{f}: the config echo differs in {keys}")
             else:
                 with open(pa, "rb") as fa, open(pb, "rb") as fb:
                     same = fa.read() == fb.read()

@@ -30,6 +30,10 @@ from saphari_jax.engine import parallel
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
 BACKENDS = ("auto", "mjx", "native")
 MAX_ROLLOUTS = 100_000  # per learner
+# the pusher's physics on a GPU (`PushConfig.gpu_preset`): float32 and the fast solver, kept only while
+# `physics_check` finds the box within BOX_TOL of MuJoCo C float64 with the default solver
+GPU_PRESET = {"precision": "float32", "iterations": 2, "ls_iterations": 2, "cone": "pyramidal"}
+BOX_TOL = 0.01  # m
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
 OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png",
            "ext_force*.png", "ext_torque*.png", "stiffness*.png", inputs.CKPT)
@@ -85,6 +89,9 @@ class PushConfig:
                          choices=tuple(sorted(ROBOTS)))
     backend: str = setting("auto", "auto (native when JAX's default device is a CPU, else mjx), mjx (any "
                            "device) or native (MuJoCo C across CPU threads)", choices=BACKENDS)
+    gpu_preset: bool = setting(True, "with backend mjx on a GPU, run the pusher in float32 with the fast solver "
+                               "where no physics field says otherwise, while its physics check against MuJoCo C "
+                               "float64 holds", kind="bool")
     physics: dict = setting({}, "PushingConfig (pusher) or ArmConfig (arm) overrides", kind="object", flag=False)
 
     @classmethod
@@ -148,8 +155,27 @@ class PushConfig:
         return self.total_rollouts // (self.n_rollouts - self.n_reuse)
 
     def resolved(self) -> "PushConfig":
-        """This config with backend "auto" replaced by the backend it runs on."""
-        return dataclasses.replace(self, backend=resolve_backend(self.backend))
+        """This config as it runs: backend "auto" replaced, the GPU preset merged into physics where it applies."""
+        cfg = dataclasses.replace(self, backend=resolve_backend(self.backend))
+        if cfg.preset_applies():
+            cfg = dataclasses.replace(cfg, physics={**GPU_PRESET, **cfg.physics})
+        return cfg
+
+    def preset_applies(self) -> bool:
+        """`GPU_PRESET` is merged: the pusher on MJX on a GPU, gpu_preset on, no preset key set in physics."""
+        import jax
+
+        return (self.gpu_preset and self.robot == "pusher" and resolve_backend(self.backend) == "mjx"
+                and jax.default_backend() == "gpu" and not set(GPU_PRESET) & set(self.physics))
+
+    def uses_preset(self) -> bool:
+        """A resolved config running the GPU preset (every preset key at its preset value)."""
+        return self.gpu_preset and all(self.physics.get(k) == v for k, v in GPU_PRESET.items())
+
+    def without_preset(self) -> "PushConfig":
+        """The resolved config with the preset taken out again (float64, the default solver)."""
+        return dataclasses.replace(self, gpu_preset=False,
+                                   physics={k: v for k, v in self.physics.items() if k not in GPU_PRESET})
 
 
 def resolve_backend(backend: str) -> str:
@@ -292,6 +318,43 @@ def build(cfg: PushConfig):
     return env, basis, cost, learner, states, theta_b, w_b
 
 
+def physics_check(cfg: PushConfig, theta=None, res=None, n_seeds: int = 4) -> dict:
+    """The box after the noise-free initial policies in `cfg`'s MJX physics against MuJoCo C float64.
+
+    The reference runs the same policies on the native backend with the default solver
+    (`without_preset`). `theta`, `res`: the initial policies and their traced MJX rollouts
+    where the caller has them (else the first `n_seeds` random seeds are built and run).
+    Returns {"box_diff_max_m", "tolerance_m", "pass", "seeds"}.
+    """
+    import jax
+
+    from saphari_jax.engine.learn import policy_cost
+    from saphari_jax.engine.native import make_native_eval
+
+    if res is None:
+        cfg = dataclasses.replace(cfg, seeds=cfg.seeds[:n_seeds])
+        env, basis, cost, _, _, theta, w = build(cfg)
+        res = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
+                                                          trace=True)))(theta, w)[1]
+    else:
+        env, basis, cost, _, _, _, w = build(dataclasses.replace(cfg, seeds=cfg.seeds[:1]))
+        w = make_weights(cfg, basis.h.dtype)
+        w = jax.tree.map(lambda a: np.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
+    ref_cfg = cfg.without_preset()
+    _, ref = make_native_eval(ref_cfg.physics_config(), basis, cost)(theta, w)
+    a = np.asarray(res.trace.obs.x_obj[:, -1], np.float64)
+    b = np.asarray(ref.trace.obs.x_obj[:, -1], np.float64)
+    diff = float(np.max(np.linalg.norm(a - b, axis=-1)))
+    return {"box_diff_max_m": diff, "tolerance_m": BOX_TOL, "pass": diff <= BOX_TOL,
+            "seeds": list(cfg.seeds), "physics": dict(cfg.physics)}
+
+
+def preset_fallback_note(what: str, check: dict) -> str:
+    return (f"{what}: the GPU preset ({GPU_PRESET}) leaves the box {100 * check['box_diff_max_m']:.2f} cm from "
+            f"MuJoCo C float64 after the initial policies (tolerance {100 * BOX_TOL:.0f} cm); running float64 "
+            "with the default solver instead")
+
+
 @inputs.one_line_errors("push")
 def main(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
@@ -348,11 +411,17 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     c_init, res_init = evalf(theta0, w)
     jax.block_until_ready(c_init)
     t_eval_first = time.perf_counter() - t0
+    check = None
+    if cfg.uses_preset() and cfg.backend == "mjx" and resume_from is None:
+        check = physics_check(cfg, theta0, jax.device_get(res_init))
+        if not check["pass"]:
+            print(preset_fallback_note("push", check), file=sys.stderr)
+            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite)
 
     states, rows, timing = parallel.run_learners(update, states, w, list(cfg.seeds), labels,
                                                  cfg.n_tells, os.path.join(out, inputs.CKPT),
-                                                 {"config_hash": inputs.config_hash(cfg.to_dict())}, resume_from, progress,
-                                               batched_update=native_update)
+                                                 {"config_hash": inputs.config_hash(cfg.to_dict())}, resume_from,
+                                                 progress, batched_update=native_update)
     t0 = time.perf_counter()
     c_final, res_final = evalf(states.theta, w)
     jax.block_until_ready(c_final)
@@ -360,12 +429,13 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     write_outputs(out, cfg, basis, rows, jax.device_get(c_init), jax.device_get(res_init),
                   jax.device_get(c_final), jax.device_get(res_final),
                   {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval,
-                   **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed)
+                   **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
     return 0
 
 
-def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool = False):
-    """metrics.json (phases, claims), updates.csv, traces.csv, claims.md and the figures."""
+def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool = False, physics_check=None):
+    """metrics.json (phases, claims, the GPU preset's physics check where it ran), updates.csv,
+    traces.csv, claims.md and the figures."""
     s = len(cfg.seeds)
     window = target_window(cfg)
     init = report.rollout_summary(r0, window, cfg.v_target)
@@ -395,6 +465,7 @@ def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool 
         "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
         "random_seeds_no_longer_pushing_the_box": skipped,
         "claims": claims,
+        **({"physics_check": physics_check} if physics_check is not None else {}),
         "timing_s": timing,
     }
     with open(os.path.join(out, "metrics.json"), "w") as f:

@@ -37,6 +37,7 @@ import itertools
 import json
 import math
 import os
+import sys
 import time
 
 import numpy as np
@@ -295,6 +296,12 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     if cfg.base.get("backend") == "native" and (distributed or (cpu_devices or 1) > 1):
         raise ValueError("sweep: base.backend 'native' runs on this host's CPU threads; it cannot be "
                          "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
+    from saphari_jax.engine import parallel
+
+    mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
+    resolved = cfg.push_config().resolved()  # the GPU preset, where it applies
+    if resolved.physics != cfg.push_config().physics:
+        cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": resolved.physics})
     hcfg = cfg.hash_dict()
     n_tells = cfg.push_config().n_tells
     resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
@@ -310,10 +317,17 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             print_summary(summary, out)
             return 0
     t_start = time.perf_counter()
-    from saphari_jax.engine import parallel
-
-    mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
     import jax
+
+    check = None
+    if cfg.push_config().uses_preset() and cfg.push_config().backend == "mjx" and resume_from is None:
+        check = push.physics_check(cfg.push_config())
+        if not check["pass"]:
+            print(push.preset_fallback_note("sweep", check), file=sys.stderr)
+            base = cfg.push_config().without_preset().to_dict()
+            cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": base["physics"], "gpu_preset": False})
+            return run(cfg, out, False, progress, plots, cpu_devices, distributed, coordinator, num_processes,
+                       process_id, overwrite)
 
     writer = jax.process_index() == 0
     if writer:
@@ -330,7 +344,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                "n_processes": jax.process_count(),
                "device_kind": jax.devices()[0].device_kind}
     if writer:
-        summary = write_outputs(out, cfg, rows, timing, devices, plots)
+        summary = write_outputs(out, cfg, rows, timing, devices, plots, physics_check=check)
         print_summary(summary, out)
     return 0
 
@@ -388,7 +402,7 @@ def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
     return out
 
 
-def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True) -> dict:
+def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True, physics_check=None) -> dict:
     fields = list(rows[0].keys())
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -418,6 +432,7 @@ def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True) -> d
         "noise_axis": noise_axis(cfg.setting_list()),
         "settings": sorted(table, key=lambda t: t["cost_mean"]),
         "devices": devices,
+        **({"physics_check": physics_check} if physics_check is not None else {}),
         "timing_s": timing,
     }
     with open(os.path.join(out, "summary.json"), "w") as f:

@@ -151,3 +151,28 @@ def test_native_backend_runs_the_push_loop(tmp_path):
                                    "physics": {"controller": "projected"}}).validate()
     with pytest.raises(ValueError, match="backend"):
         push.PushConfig.from_dict({"backend": "cuda"}).validate()
+
+
+def test_gpu_preset_applies_only_to_the_pusher_on_mjx_on_a_gpu(monkeypatch):
+    import jax
+
+    cfg = push.PushConfig(backend="mjx")
+    assert cfg.resolved().physics == {}  # this machine: a CPU
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    on = cfg.resolved()
+    assert on.physics == push.GPU_PRESET and on.uses_preset()
+    assert on.without_preset().physics == {} and not on.without_preset().gpu_preset
+    assert push.PushConfig(backend="mjx", gpu_preset=False).resolved().physics == {}
+    assert push.PushConfig(backend="mjx", robot="arm").resolved().physics == {}
+    assert push.PushConfig(backend="native").resolved().physics == {}
+    mine = push.PushConfig(backend="mjx", physics={"precision": "float64"}).resolved()
+    assert mine.physics == {"precision": "float64"}  # a physics field the user set keeps the preset out
+
+
+@pytest.mark.slow
+def test_physics_check_against_mujoco_c():
+    """MJX float64 with the default solver tracks MuJoCo C: the check passes; the box moved."""
+    cfg = push.PushConfig(seeds=(0,), backend="mjx", total_rollouts=10, demo_t_start=0.0, demo_t_move=1.0,
+                          physics={"duration": 1.5})
+    check = push.physics_check(cfg)
+    assert check["pass"] and check["box_diff_max_m"] < 1e-3, check

@@ -127,7 +127,8 @@ def run_groups(
       meta: what else goes into the checkpoint's meta (e.g. the run's config hash), next to
         `n_done` and `rows`.
       resume_from: checkpoint path from `prepare_folder`, or None.
-      progress: show a tqdm bar over updates with the current best cost.
+      progress: show a tqdm bar over updates with the noise-free cost of the learners'
+        current policies (mean and min over learners).
       mesh: optional `jax.sharding.Mesh` with axis "learners": shard every group over it.
       final_eval: after the last update run each group's update once more (same compiled
         call, key fold_in(seed, n_tells)) and keep only its noise-free evaluation: the
@@ -215,8 +216,9 @@ def run_groups(
         rows += new_rows
         if writer:
             checkpoint.save(ckpt, tree_of(host_states), meta={**meta, "n_done": n + 1, "rows": rows})
-        best = min((r["cost"] for r in new_rows if np.isfinite(r["cost"])), default=float("nan"))
-        bar.set_postfix(best_cost=f"{best:.4g}")
+        costs = [r["cost"] for r in new_rows if np.isfinite(r["cost"])]  # noise-free, before this update
+        bar.set_postfix(noise_free_cost_mean=f"{np.mean(costs):.4g}" if costs else "nan",
+                        min=f"{min(costs):.4g}" if costs else "nan")
     bar.close()
 
     if final_eval:
