@@ -16,8 +16,6 @@ host after `jax.distributed.initialize`) gather results to every process; only p
 writes files.
 """
 
-from __future__ import annotations
-
 import time
 from typing import Any, Callable, NamedTuple
 

@@ -121,7 +121,7 @@ class NativePushing:
                            initial_warmstart=warm, state=out, persistent_pool=True)
         return out, None
 
-    def observations(self, states: np.ndarray, sens, sched: "Schedule") -> dict:
+    def observations(self, states: np.ndarray, sens, sched) -> dict:
         """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
         x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
         return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": pushing.box_centres(self.model, states, self.n_sub)}
