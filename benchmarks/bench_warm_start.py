@@ -3,9 +3,11 @@
     python -m benchmarks.bench_warm_start [--backend mjx native] [--rollouts 20]
 
 Each pair runs in a new, empty cache folder: the first process compiles and fills it, the
-second loads from it. Recorded per run (from its metrics.json `timing_s`): the time to the
-end of the first update including its compile (`first_call_s`), to the first evaluation
-(`eval_compile_and_run_s`), and the process's wall time. Writes
+second loads from it. Recorded per run (from its metrics.json `timing_s`): the first update
+including its compile (`first_call_s`), a steady update (`run_s / updates_timed`: the later
+updates' mean), their difference (`overhead_s`: what the first update waits for, i.e.
+tracing, compiling or loading the compiled programs, before its physics runs), the first
+evaluation (`eval_compile_and_run_s`), and the process's wall time. Writes
 benchmarks/results/warm_start.json and .md.
 """
 
@@ -34,7 +36,9 @@ def _run(backend: str, rollouts: int, cache: str, out: str) -> dict:
     subprocess.run(cmd, check=True, env=env, cwd=ROOT, capture_output=True)
     wall = time.perf_counter() - t0
     timing = json.loads((Path(out) / "metrics.json").read_text())["timing_s"]
-    return {"wall_s": wall, "first_call_s": timing["first_call_s"],
+    steady = timing["run_s"] / max(1, timing["updates_timed"])
+    return {"wall_s": wall, "first_call_s": timing["first_call_s"], "steady_update_s": steady,
+            "overhead_s": timing["first_call_s"] - steady,
             "eval_compile_and_run_s": timing["eval_compile_and_run_s"], "build_s": timing["build_s"]}
 
 
@@ -51,9 +55,11 @@ def main(argv=None) -> int:
             warm = _run(backend, args.rollouts, cache, os.path.join(tmp, "warm"))
         rows.append({"backend": backend, "cold": cold, "warm": warm,
                      "first_update_ratio": cold["first_call_s"] / warm["first_call_s"],
+                     "overhead_ratio": cold["overhead_s"] / max(warm["overhead_s"], 1e-3),
                      "wall_ratio": cold["wall_s"] / warm["wall_s"]})
         print(f"{backend}: first update (incl. compile) {cold['first_call_s']:.1f} s cold, "
-              f"{warm['first_call_s']:.1f} s warm ({rows[-1]['first_update_ratio']:.1f}x); wall "
+              f"{warm['first_call_s']:.1f} s warm ({rows[-1]['first_update_ratio']:.1f}x); its wait before the "
+              f"physics {cold['overhead_s']:.2f} s -> {warm['overhead_s']:.2f} s ({rows[-1]['overhead_ratio']:.1f}x); wall "
               f"{cold['wall_s']:.1f} s -> {warm['wall_s']:.1f} s", flush=True)
     data = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": platform.platform(),
             "cpus": os.cpu_count(), "load_avg_start": os.getloadavg(), "rollouts": args.rollouts,
@@ -61,10 +67,13 @@ def main(argv=None) -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "warm_start.json").write_text(json.dumps(data, indent=1))
     lines = [f"# Warm starts ({data['date']}, {data['cpus']} CPUs, load {data['load_avg_start'][0]:.1f})", "",
-             "| backend | first update cold [s] | warm [s] | ratio | process wall cold [s] | warm [s] |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "| backend | first update cold [s] | warm [s] | ratio | wait before its physics, cold [s] | warm [s] "
+             "| ratio | steady update [s] | process wall cold [s] | warm [s] |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r['backend']} | {r['cold']['first_call_s']:.1f} | {r['warm']['first_call_s']:.1f} | "
-              f"{r['first_update_ratio']:.1f}x | {r['cold']['wall_s']:.1f} | {r['warm']['wall_s']:.1f} |" for r in rows]
+              f"{r['first_update_ratio']:.1f}x | {r['cold']['overhead_s']:.2f} | {r['warm']['overhead_s']:.2f} | "
+              f"{r['overhead_ratio']:.1f}x | {r['warm']['steady_update_s']:.2f} | {r['cold']['wall_s']:.1f} | "
+              f"{r['warm']['wall_s']:.1f} |" for r in rows]
     (OUT / "warm_start.md").write_text("\n".join(lines) + "\n")
     return 0
 

@@ -178,10 +178,15 @@ def warm_start() -> str:
     if d is None:
         return "(no results: python -m benchmarks.bench_warm_start)"
     rows = [[r["backend"], f"{r['cold']['first_call_s']:.1f}", f"{r['warm']['first_call_s']:.1f}",
-             f"{r['first_update_ratio']:.1f}×", f"{r['cold']['wall_s']:.1f}", f"{r['warm']['wall_s']:.1f}"]
+             f"{r['first_update_ratio']:.1f}×", f"{r['cold']['overhead_s']:.2f}", f"{r['warm']['overhead_s']:.2f}",
+             f"{r['overhead_ratio']:.1f}×", f"{r['warm']['steady_update_s']:.2f}", f"{r['cold']['wall_s']:.1f}",
+             f"{r['warm']['wall_s']:.1f}"]
             for r in d["runs"]]
-    return _md(["backend", "first update incl. compile, cold [s]", "warm [s]", "ratio", "process wall, cold [s]",
-                "warm [s]"], rows) + f"\n\n{d['date']}, {d['cpus']} CPUs, {d['rollouts']} rollouts, 2 random seeds."
+    return _md(["backend", "first update incl. compile, cold [s]", "warm [s]", "ratio",
+                "its wait before the physics, cold [s]", "warm [s]", "ratio", "a steady update [s]",
+                "process wall, cold [s]", "warm [s]"], rows) + (
+        f"\n\n{d['date']}, {d['cpus']} CPUs, load {d['load_avg_start'][0]:.1f} at the start, {d['rollouts']} "
+        "rollouts, 2 random seeds.")
 
 
 TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start)}

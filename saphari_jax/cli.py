@@ -45,7 +45,9 @@ def _enable_compilation_cache() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # every program, the many small ones of eager set-up code too: each costs tens of ms to compile
+    # and a few to load, so keeping them shortens a warm start by seconds
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 class ArgumentParser(argparse.ArgumentParser):
