@@ -14,6 +14,7 @@ starts the one whose trajectory is periodic soonest (smallest return distance) i
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 
@@ -22,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import inputs
+from saphari_jax import config
+from saphari_jax.config import setting
 from saphari_jax import modulation as mod
 
 OUTPUTS = ("fig1a.png", "fig1b.png", "metrics.json")
@@ -32,32 +35,37 @@ CANDIDATE_STARTS = np.array(
 )
 
 
+@dataclasses.dataclass(frozen=True)
+class ModulationConfig:
+    """The Fig. 1 run: every field declares its unit, range and help (`saphari_jax.config.setting`)."""
+
+    t_final: float = setting(60.0, "integration horizon", unit="s", lo=0, hi=1e5, lo_open=True)
+    dt: float = setting(1e-3, "RK4 step", unit="s", lo=0, hi=1, lo_open=True)
+    start: tuple | None = setting(None, "start point (default: searched among a few candidates)", kind="reals",
+                                  size=3, unit="m", optional=True)
+    constraint: str = setting("blended", "closed form of u* (see saphari_jax.modulation)", choices=mod.CONSTRAINTS)
+    gamma1: float = setting(0.5, "gamma_1 of the distance function gamma", lo=0, hi=1e6, lo_open=True)
+    a: float = setting(1.0, "a of the distance function gamma", lo=0, hi=1e6, lo_open=True)
+    b: float = setting(1.0, "b of the distance function gamma", lo=0, hi=1e6, lo_open=True)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="results/modulation", help="output directory")
-    parser.add_argument("--t-final", type=float, default=60.0, help="s, integration horizon")
-    parser.add_argument("--dt", type=float, default=1e-3, help="s, RK4 step")
-    parser.add_argument("--start", type=float, nargs=3, default=None,
-                        help="m, start point (default: searched among a few candidates)")
-    parser.add_argument("--constraint", default="blended", choices=mod.CONSTRAINTS,
-                        help="closed form of u* (see saphari_jax.modulation)")
-    parser.add_argument("--gamma1", type=float, default=0.5)
-    parser.add_argument("--a", type=float, default=1.0)
-    parser.add_argument("--b", type=float, default=1.0)
+    config.add_flags(parser, ModulationConfig)
     parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --out")
 
 
-def check_args(args) -> None:
-    """Refuses bad flags and a folder holding earlier outputs (without --overwrite) before any compile."""
-    f = inputs.Fields(args, flags=True)
-    f.num("dt", 0, 1, lo_open=True)
-    f.num("t_final", 0, 1e5, lo_open=True)
-    f.check("t_final", args.t_final / args.dt <= MAX_STEPS, f"at most {MAX_STEPS} RK4 steps of --dt {args.dt}")
-    for name in ("gamma1", "a", "b"):
-        f.num(name, 0, 1e6, lo_open=True)
-    if args.start is not None:
-        f.check("start", all(inputs.is_real(v) for v in args.start), "3 finite numbers (m)")
-        mod.check_outside(mod.sphere(mod.SEED_CENTER, mod.SEED_RADIUS), np.asarray([args.start]))
+def check_args(args) -> ModulationConfig:
+    """The config of the flags, checked (an RK4 step count, a start outside the obstacle), and the folder
+    refused if it holds earlier outputs (without --overwrite), before any compile."""
+    cfg = ModulationConfig(**config.given(args, ModulationConfig))
+    config.check(cfg)
+    if cfg.t_final / cfg.dt > MAX_STEPS:
+        config.refuse("t_final", cfg.t_final, f"at most {MAX_STEPS} RK4 steps of dt {cfg.dt}")
+    if cfg.start is not None:
+        mod.check_outside(mod.sphere(mod.SEED_CENTER, mod.SEED_RADIUS), np.asarray([cfg.start]))
     inputs.guard_outputs(args.out, OUTPUTS, args.overwrite)
+    return cfg
 
 
 def detect_period(ts: np.ndarray, ps: np.ndarray, rel_tol: float = 1e-2):
@@ -115,7 +123,7 @@ def _scene(ax, sph, traj, half: int, t_half: float, lo: np.ndarray, hi: np.ndarr
 
 @inputs.one_line_errors("modulation")
 def main(args) -> int:
-    check_args(args)
+    cfg = check_args(args)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,14 +140,14 @@ def main(args) -> int:
     f = mod.linear_ds(a, p_hat)
     p_mat = mod.solve_lyapunov(a)
     v = mod.quadratic_lyapunov(p_mat, p_hat)
-    params = mod.gamma_params(args.gamma1, args.a, args.b)
-    n_steps = max(int(round(args.t_final / args.dt)), 2)
+    params = mod.gamma_params(cfg.gamma1, cfg.a, cfg.b)
+    n_steps = max(int(round(cfg.t_final / cfg.dt)), 2)
 
-    plain = jax.jit(jax.vmap(lambda p0: mod.integrate(mod.modulated_field(f, obs), p0, args.dt, n_steps)))
-    opt_field = mod.optimal_field(f, obs, v, p_hat, params, args.constraint)
-    optimal = jax.jit(lambda p0: mod.integrate(opt_field, p0, args.dt, n_steps))
+    plain = jax.jit(jax.vmap(lambda p0: mod.integrate(mod.modulated_field(f, obs), p0, cfg.dt, n_steps)))
+    opt_field = mod.optimal_field(f, obs, v, p_hat, params, cfg.constraint)
+    optimal = jax.jit(lambda p0: mod.integrate(opt_field, p0, cfg.dt, n_steps))
 
-    starts = CANDIDATE_STARTS if args.start is None else np.asarray([args.start], dtype=float)
+    starts = CANDIDATE_STARTS if cfg.start is None else np.asarray([cfg.start], dtype=float)
     mod.check_outside(obs, starts)
     ts, ps_all = plain(jnp.asarray(starts))
     ts, ps_all = np.asarray(ts[0]), np.asarray(ps_all)
@@ -160,10 +168,10 @@ def main(args) -> int:
     sub = max(1, n_steps // 400)
     metrics = {
         "start": p0.tolist(),
-        "dt": args.dt,
+        "dt": cfg.dt,
         "t_final": float(ts[-1]),
-        "constraint": args.constraint,
-        "gamma_params": {"gamma1": args.gamma1, "a": args.a, "b": args.b},
+        "constraint": cfg.constraint,
+        "gamma_params": {"gamma1": cfg.gamma1, "a": cfg.a, "b": cfg.b},
         "eig_M0_A": [[float(e.real), float(e.imag)] for e in eig_m0a],
         "plain": {
             "final_norm": float(np.linalg.norm(ps[-1])),
@@ -191,7 +199,7 @@ def main(args) -> int:
     sph_pts = np.stack(sph, -1).reshape(-1, 3)
     goal = np.asarray(p_hat)[None]
     for name, traj, title in (("fig1a.png", ps, "plain modulated DS: periodic orbit"),
-                              ("fig1b.png", ps_o, f"optimal modulated velocity ({args.constraint})")):
+                              ("fig1b.png", ps_o, f"optimal modulated velocity ({cfg.constraint})")):
         fig = plt.figure(figsize=(15, 4.8))
         half = len(traj) // 2
         views = (("whole run", traj), (f"close-up: obstacle, goal and t > {ts[half]:.0f} s", traj[half:]))

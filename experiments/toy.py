@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -11,29 +12,38 @@ import jax
 import jax.numpy as jnp
 
 from experiments import inputs
+from saphari_jax import config
+from saphari_jax.config import setting
 
 OUTPUTS = ("learning_curve.png", "metrics.json")
 
 
+@dataclasses.dataclass(frozen=True)
+class ToyConfig:
+    """The toy run: every field declares its range and help (`saphari_jax.config.setting`)."""
+
+    updates: int = setting(40, "C-PI2 updates", kind="int", lo=1, hi=100_000)
+    seed: int = setting(0, "random seed (demonstration and noise)", kind="int", lo=0, hi=inputs.MAX_SEED)
+    noise_model: str = setting("psd", "stiffness exploration", choices=("psd", "sym_proj"))
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/toy", help="results folder (default: %(default)s)")
-    p.add_argument("--updates", type=int, default=40, help="C-PI2 updates (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise-model", default="psd", choices=["psd", "sym_proj"])
+    config.add_flags(p, ToyConfig)
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --out")
 
 
-def check_args(args: argparse.Namespace) -> None:
-    """Refuses bad flags and a folder holding earlier outputs (without --overwrite) before any compile."""
-    f = inputs.Fields(args, flags=True)
-    f.integer("updates", 1, 100_000)
-    f.integer("seed", 0, inputs.MAX_SEED)
+def check_args(args: argparse.Namespace) -> ToyConfig:
+    """The config of the flags, checked, and the folder refused if it holds earlier outputs (without --overwrite)."""
+    cfg = ToyConfig(**config.given(args, ToyConfig))
+    config.check(cfg)
     inputs.guard_outputs(args.out, OUTPUTS, args.overwrite)
+    return cfg
 
 
 @inputs.one_line_errors("toy")
 def main(args: argparse.Namespace) -> int:
-    check_args(args)
+    cfg = check_args(args)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -46,18 +56,18 @@ def main(args: argparse.Namespace) -> int:
     from saphari_jax.engine.learn import make_update, policy_cost
 
     env, basis = toy.make_env(), make_basis(10, 2.0, 0.01, 0.02)
-    demo = synthetic_demos(jax.random.key(args.seed), basis.t, jnp.array(toy.X_START),
+    demo = synthetic_demos(jax.random.key(cfg.seed), basis.t, jnp.array(toy.X_START),
                            jnp.array(toy.X_GOAL), t_start=0.1, t_move=1.6, lateral_std=0.0,
                            tremor_std=0.0)
     theta = fit_cdmp(demo, basis, kappa_init=200.0, kappa_v=20.0)
-    learner = cpi2(basis, 10, 5, noise_model=args.noise_model)
+    learner = cpi2(basis, 10, 5, noise_model=cfg.noise_model)
     w, cost = toy.toy_weights(), toy.toy_cost()
     state = learner.init(theta, hyper(xi_x=0.05, p_factor=0.05, decay=0.98))
     upd = jax.jit(make_update(learner, env, basis, cost))
     c0, _ = policy_cost(env, basis, cost, theta, w, jax.random.key(1))
     curve = []  # (rollouts learned from, noise-free cost)
     t0 = time.perf_counter()
-    for n, k in enumerate(jax.random.split(jax.random.key(args.seed + 1), args.updates)):
+    for n, k in enumerate(jax.random.split(jax.random.key(cfg.seed + 1), cfg.updates)):
         before = int(state.n_rollouts)
         state, info = upd(state, w, k)
         curve.append((before, float(info.eval_cost)))

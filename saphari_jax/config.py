@@ -14,8 +14,8 @@ import dataclasses
 import math
 from typing import Any
 
-KINDS = ("real", "int", "bool", "str", "ints", "object")  # what a field holds (JSON types in brackets:
-# a finite number, an integer, true/false, a string, a list of distinct integers, an object)
+KINDS = ("real", "int", "bool", "str", "ints", "reals", "object")  # what a field holds: a finite number,
+# an integer, true/false, a string, a list of distinct integers, a list of `size` finite numbers, an object
 
 
 class InputError(ValueError):
@@ -40,6 +40,8 @@ class Setting:
     sweep: bool = False
     flag: bool = True  # has a command-line flag
     aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
+    size: int = 0  # kind "reals": how many numbers
+    optional: bool = False  # None is allowed (e.g. "search for one")
 
     def allowed(self) -> str:
         if self.choices:
@@ -55,12 +57,18 @@ class Setting:
             return f"a finite number {'>' if self.lo_open else '>='} {_num(self.lo)}{unit}"
         lo = "-inf" if self.lo is None else _num(self.lo)
         hi = "inf" if self.hi is None else _num(self.hi)
-        what = {"real": "a number", "int": "an int", "ints": "a non-empty list of distinct ints"}[self.kind]
+        what = {"real": "a number", "int": "an int", "ints": "a non-empty list of distinct ints", "reals": ""}[self.kind]
         if self.kind == "ints":
             return f"{what} in [{lo}, {hi}]"
+        if self.kind == "reals":
+            return f"{self.size} finite numbers{unit}" + (" or none" if self.optional else "")
         return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}]{unit}"
 
     def ok(self, v) -> bool:
+        if v is None and self.optional:
+            return True
+        if self.kind == "reals":
+            return isinstance(v, (list, tuple)) and len(v) == self.size and all(is_real(x) for x in v)
         if self.choices:
             return isinstance(v, str) and v in self.choices
         if self.kind == "bool":
@@ -171,12 +179,13 @@ def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=())
     for name, s in settings(cls).items():
         if not s.flag or name in skip:
             continue
-        typ = str if s.choices else {"real": float, "int": int, "ints": int, "bool": _bool}.get(s.kind, str)
+        typ = str if s.choices else {"real": float, "int": int, "ints": int, "reals": float, "bool": _bool}.get(s.kind, str)
         many = s.kind == "ints" or (axes and s.sweep)
+        nargs = s.size if s.kind == "reals" else "+" if many else None
         default = defaults[name]
         shown = list(default) if isinstance(default, tuple) else default
         extra = "; one or more values, a sweep axis" if axes and s.sweep else ""
-        parser.add_argument(flag_name(name), *s.aliases, dest=name, type=typ, nargs="+" if many else None,
+        parser.add_argument(flag_name(name), *s.aliases, dest=name, type=typ, nargs=nargs,
                             choices=list(s.choices) or None, metavar=None if s.choices else "V",
                             help=f"{s.help} (default {shown}; allowed: {s.allowed()}{extra})")
 
@@ -187,5 +196,5 @@ def given(args: argparse.Namespace, cls) -> dict:
     for name in settings(cls):
         v = getattr(args, name, None)
         if v is not None:
-            out[name] = tuple(v) if isinstance(v, list) and settings(cls)[name].kind == "ints" else v
+            out[name] = tuple(v) if isinstance(v, list) and settings(cls)[name].kind in ("ints", "reals") else v
     return out
