@@ -12,7 +12,6 @@ import fnmatch
 import functools
 import hashlib
 import json
-import math
 import os
 import sys
 

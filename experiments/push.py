@@ -12,7 +12,6 @@ per update; `experiments.report` checks the paper's claims on the result.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import os
@@ -376,10 +375,10 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.seeds), n_tells=cfg.n_tells)
     if resume_from is not None and inputs.updates_done(resume_from) == cfg.n_tells:
-        metrics = finished_metrics(out, cfg)
+        metrics = report.finished_push(out, cfg.to_dict())
         if metrics is not None:
             print(f"push: the run in {out} finished earlier ({cfg.n_tells} updates); its results:")
-            print_results(metrics, out)
+            report.print_push(metrics, out)
             return 0
     os.makedirs(out, exist_ok=True)
     t_start = time.perf_counter()
@@ -426,106 +425,8 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     c_final, res_final = evalf(states.theta, w)
     jax.block_until_ready(c_final)
     t_eval = time.perf_counter() - t0
-    write_outputs(out, cfg, basis, rows, jax.device_get(c_init), jax.device_get(res_init),
+    report.write_push(out, cfg, target_window(cfg), rows, jax.device_get(c_init), jax.device_get(res_init),
                   jax.device_get(c_final), jax.device_get(res_final),
                   {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval,
                    **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
     return 0
-
-
-def write_outputs(out, cfg, basis, rows, c0, r0, c1, r1, timing, per_seed: bool = False, physics_check=None):
-    """metrics.json (phases, claims, the GPU preset's physics check where it ran), updates.csv,
-    traces.csv, claims.md and the figures."""
-    s = len(cfg.seeds)
-    window = target_window(cfg)
-    init = report.rollout_summary(r0, window, cfg.v_target)
-    final = report.rollout_summary(r1, window, cfg.v_target, x_obj_ref=init["final_box"])
-    init["box_vs_demo"] = [0.0] * s
-    init["cost"], final["cost"] = np.asarray(c0).tolist(), np.asarray(c1).tolist()
-    # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts
-    n_tells = cfg.n_tells
-    curve = np.full((s, n_tells + 1), np.nan)
-    rolls = np.zeros(n_tells + 1)
-    for r in rows:
-        i = cfg.seeds.index(r["seed"])
-        curve[i, r["tell"] - 1] = r["cost"]
-        rolls[r["tell"] - 1] = r["rollouts"]
-    curve[:, -1], rolls[-1] = c1, cfg.total_rollouts
-    ratio = np.asarray(c0) / np.asarray(c1)
-    # flag learned policies that stopped pushing the box (bypass detector)
-    skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
-    claims = report.claims(init, final, c0, c1)
-    metrics = {
-        "config": cfg.to_dict(),
-        "target_window_s": list(window),
-        "initial": init,
-        "final": final,
-        "cost_ratio_initial_over_final": ratio.tolist(),
-        "cost_ratio_mean": float(np.mean(ratio)),
-        "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
-        "random_seeds_no_longer_pushing_the_box": skipped,
-        "claims": claims,
-        **({"physics_check": physics_check} if physics_check is not None else {}),
-        "timing_s": timing,
-    }
-    with open(os.path.join(out, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=1)
-    with open(os.path.join(out, "claims.md"), "w") as f:
-        f.write(report.claims_markdown(claims))
-    with open(os.path.join(out, "updates.csv"), "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-        wr.writeheader()
-        wr.writerows(rows)
-    t = np.asarray(r0.trace.obs.t[0])
-    with open(os.path.join(out, "traces.csv"), "w", newline="") as f:
-        wr = csv.writer(f)
-        head = ["t"]
-        for tag in ("initial", "learned"):
-            head += [f"{tag}_v2", f"{tag}_f_ext"] + [f"{tag}_k_eig_{i}" for i in range(3)]
-        wr.writerow(["seed"] + head)
-        for i, seed in enumerate(cfg.seeds):
-            cols = [t]
-            for res in (r0, r1):
-                cols += [res.trace.obs.xd[i, :, 1], np.linalg.norm(res.trace.obs.f_ext[i], axis=-1)]
-                cols += list(np.asarray(res.metrics["k_eig"][i]).T)
-            for row in np.stack(cols, axis=1):
-                wr.writerow([seed] + [f"{v:.6g}" for v in row])
-    report.learning_curve_figure(out, rolls, curve, list(cfg.seeds))
-    report.trace_figures(out, t, r0, r1, list(cfg.seeds), cfg.total_rollouts, cfg.v_target, window, per_seed)
-
-    print_results(metrics, out)
-
-
-def finished_metrics(out: str, cfg: PushConfig) -> dict | None:
-    """The metrics.json a finished run of `cfg` left in `out`, or None (none there, or another config's)."""
-    try:
-        with open(os.path.join(out, "metrics.json")) as f:
-            metrics = json.load(f)
-    except (OSError, ValueError):
-        return None
-    same = isinstance(metrics, dict) and metrics.get("config") == json.loads(json.dumps(cfg.to_dict()))
-    return metrics if same else None
-
-
-def print_results(metrics: dict, out: str) -> None:
-    """The summary lines of a run, from its metrics (as written to metrics.json)."""
-    init, final, timing = metrics["initial"], metrics["final"], metrics["timing_s"]
-    c0, c1, ratio = init["cost"], final["cost"], metrics["cost_ratio_initial_over_final"]
-    v_target, s = metrics["config"]["v_target"], len(metrics["config"]["seeds"])
-    skipped, claims = metrics["random_seeds_no_longer_pushing_the_box"], metrics["claims"]
-    first = timing.get("first_call_s")
-    first = "no update in this call" if first is None else f"{first:.0f} s first update incl. compile"
-    m = lambda d, k: float(np.mean(d[k]))  # noqa: E731
-    print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
-          f"{s} random seed{'s' if s != 1 else ''}); window |v2 - {v_target}| {m(init, 'window_speed_err'):.4f} -> "
-          f"{m(final, 'window_speed_err'):.4f} m/s, peak v2 {m(init, 'peak_v2'):.3f} -> {m(final, 'peak_v2'):.3f} m/s; "
-          f"mean |f_ext| {m(init, 'whole_f_ext_mean'):.2f} -> {m(final, 'whole_f_ext_mean'):.2f} N "
-          f"(window {m(init, 'window_f_ext_mean'):.2f} -> {m(final, 'window_f_ext_mean'):.2f}, after "
-          f"{m(init, 'after_f_ext_mean'):.2f} -> {m(final, 'after_f_ext_mean'):.2f}); box travel "
-          f"{m(init, 'box_travel'):.3f} -> {m(final, 'box_travel'):.3f} m; "
-          f"{timing['total_s']:.0f} s total ({first}). Wrote {out}")
-    print("push: the paper's claims: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {c['measured']}"
-                                                    for c in claims))
-    if skipped:
-        print(f"push: note: the learned policies of random seed(s) {skipped} moved the box less than half as "
-              f"far as the demonstration did (they pass over or beside it); w_obj (--w-obj) adds a box term.")
