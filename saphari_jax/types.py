@@ -46,6 +46,9 @@ class Env(NamedTuple):
         applies `action.command`; a physics env may re-evaluate the impedance law
         from (x_d, k, kappa_v) at every substep.
       bound: m, a rollout whose |x| exceeds this (or turns non-finite) has diverged.
+      model: the physics model the functions close over, where the env has one (an
+        `mjx.Model`); `envs.pushing.make_env_from_model` builds the same env around
+        another one, e.g. a traced slice of a batched model under `jax.vmap`.
     """
 
     name: str
@@ -56,6 +59,7 @@ class Env(NamedTuple):
     observe: Callable[[Any], Obs]
     step: Callable[[Any, Action], Any]
     bound: float = 10.0
+    model: Any = None
 
 
 class Policy(NamedTuple):

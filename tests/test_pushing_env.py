@@ -237,3 +237,35 @@ def test_model_applies_config():
     assert m.opt.solver == mujoco.mjtSolver.mjSOL_CG
     assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
     np.testing.assert_allclose(m.body_pos[m.body("pusher").id], pushing.X_START)
+
+
+@pytest.mark.slow
+def test_one_compiled_rollout_sweeps_batched_models():
+    """vmap over two box masses through `make_env_from_model` equals two separately built envs."""
+    import dataclasses
+
+    from mujoco import mjx
+
+    import saphari_jax as sj
+
+    cfg = pushing.PushingConfig(duration=0.6)
+    pushing.enable_precision(cfg)
+    heavy = dataclasses.replace(cfg, box_mass=2.0)
+    m, m2 = pushing.mj_model(cfg), pushing.mj_model(heavy)
+    mxs = jax.tree.map(lambda a, b: jnp.stack([a, b]), mjx.put_model(m), mjx.put_model(m2))
+    x_d = jnp.asarray(pushing.X_START + np.array([0.0, 0.25, 0.0]))
+
+    def run(env):
+        def body(s, _):
+            return env.step(s, sj.Action(x_d=x_d, k=400.0 * jnp.eye(3), command=jnp.zeros(3), kappa_v=40.0)), None
+        s, _ = jax.lax.scan(body, env.reset(jax.random.key(0)), None, length=env.n_steps)
+        return env.observe(s).x_obj
+
+    sweep = jax.jit(jax.vmap(lambda mx: run(pushing.make_env_from_model(cfg, m, mx))))
+    batched = np.asarray(sweep(mxs))
+    swapped = np.asarray(sweep(jax.tree.map(lambda a: a[::-1], mxs)))  # same program, lanes independent
+    np.testing.assert_array_equal(batched, swapped[::-1])
+    one = np.asarray(jax.jit(lambda: run(pushing.make_env(cfg)))())
+    np.testing.assert_allclose(batched[0], one, atol=1e-6)  # float64: rounding, not chaos
+    assert np.linalg.norm(batched[0] - batched[1]) > 1e-3  # the masses made a difference
+    assert pushing.make_env(cfg).model is not None

@@ -237,15 +237,26 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
             "call saphari_jax.envs.pushing.enable_precision(config) before make_env"
         )
     m = mj_model(config)
+    # local device: under jax.distributed, jax.devices()[0] belongs to process 0 only
+    mx = mjx.put_model(m, device=jax.local_devices()[0])
+    return make_env_from_model(config, m, mx)
+
+
+def make_env_from_model(config: PushingConfig, m: mujoco.MjModel, mx) -> Env:
+    """`make_env(config)` around the MJX model `mx` of `m` = `mj_model(config)` with other values.
+
+    `mx` may be a traced slice of a batched model, so one compiled rollout sweeps box masses,
+    frictions or solver parameters by `jax.vmap` over models, e.g.
+    ``jax.vmap(lambda mx, p, k: rollout(make_env_from_model(cfg, m, mx), ...))(mxs, ps, ks)``.
+    Sizes, the pusher's mass (its gravity compensation) and the body layout come from
+    `config` and `m` and must not vary.
+    """
     qadr, dadr = pusher_indices(m)
     x0 = jnp.asarray(m.body_pos[m.body("pusher").id])  # (3,) m, pusher position at qpos = 0
     gcomp = jnp.asarray([0.0, 0.0, config.pusher_mass * -m.opt.gravity[2]])  # (3,) N
-    # local device: under jax.distributed, jax.devices()[0] belongs to process 0 only
-    dev = jax.local_devices()[0]
-    mx = mjx.put_model(m, device=dev)
     # make_data keeps scan-carry dtypes stable. No mjx.forward here: step computes it, observe
     # reads only qpos/qvel, and an eager (or separately jitted) forward costs 10-35 s.
-    data0 = mjx.make_data(mx, device=dev)
+    data0 = mjx.make_data(mx, device=None if isinstance(mx.qpos0, jax.core.Tracer) else jax.local_devices()[0])
     dtype = data0.qpos.dtype
     state0 = PushState(data=data0, f_ext=jnp.zeros(3, dtype))
     n_sub = config.n_substeps
@@ -293,4 +304,5 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
         observe=observe,
         step=step,
         bound=config.bound,
+        model=mx,
     )
