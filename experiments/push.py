@@ -365,11 +365,13 @@ def main(args: argparse.Namespace) -> int:
 
 
 def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False,
-        overwrite: bool = False) -> int:
+        overwrite: bool = False, physics_check_failed: dict | None = None) -> int:
     """Runs the reproduction and writes every output into `out`.
 
     A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
-    finished run only prints its results) or `overwrite` (`inputs.prepare_folder`).
+    finished run only prints its results) or `overwrite` (`inputs.prepare_folder`). The GPU
+    preset's physics check, where it runs and fails, reruns the config without the preset
+    and records the failed check (`physics_check_failed`).
     """
     cfg = cfg.resolved().validate()
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
@@ -410,12 +412,12 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     c_init, res_init = evalf(theta0, w)
     jax.block_until_ready(c_init)
     t_eval_first = time.perf_counter() - t0
-    check = None
+    check = physics_check_failed
     if cfg.uses_preset() and cfg.backend == "mjx" and resume_from is None:
         check = physics_check(cfg, theta0, jax.device_get(res_init))
         if not check["pass"]:
             print(preset_fallback_note("push", check), file=sys.stderr)
-            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite)
+            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite, physics_check_failed=check)
 
     states, rows, timing = parallel.run_learners(update, states, w, list(cfg.seeds), labels,
                                                  cfg.n_tells, os.path.join(out, inputs.CKPT),
