@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 import jax
@@ -44,13 +45,17 @@ def main() -> None:
 
     k = 400.0 * np.eye(3)
     if not a.no_native:
+        # the NumPy twin of the env's step lives with the tests
+        sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+        import arm_twins
+
         m = arm.mj_model(cfg)
         ix = arm.arm_indices(m)
         d = arm.native_data(m)
         t0 = time.perf_counter()
         for i in range(a.native_steps):
             x_d = arm.X_START + np.array([0.0, 0.1 * (i + 1) * cfg.dt, 0.0])
-            arm.native_step(m, d, x_d, k, 40.0, cfg, ix)
+            arm_twins.native_step(m, d, x_d, k, 40.0, cfg, ix)
         el = time.perf_counter() - t0
         rows.append(dict(base, impl="native_python_loop", batch=1,
                          env_steps_per_s=a.native_steps * cfg.n_substeps / el))

@@ -2,7 +2,7 @@
 
 MJX on this CPU runs the arm at ~100-200 env-steps/s (benchmarks/probe_arm.py), so the
 MJX oracle is one batch-1 rollout of 1.2 s through the engine; everything else runs in
-native MuJoCo through `arm.native_step`, the NumPy twin of the env's jnp controller.
+native MuJoCo through `arm_twins.native_step`, the NumPy twin of the env's jnp controller.
 """
 
 from __future__ import annotations
@@ -69,14 +69,14 @@ def push_line(n, dt):
 
 
 def native_run(config, x_d):
-    """Native MuJoCo rollout under `arm.native_step`; per-step arrays."""
+    """Native MuJoCo rollout under `arm_twins.native_step`; per-step arrays."""
     m = arm.mj_model(config)
     ix = arm.arm_indices(m)
     d = arm.native_data(m)
     k = K_INIT * np.eye(3)
     out = {n: [] for n in ("x", "f", "tau_est", "tau_true", "qpos", "rot_err")}
     for xd in x_d:
-        f, te, tt = arm.native_step(m, d, xd, k, KAPPA_V, config, ix)
+        f, te, tt = arm_twins.native_step(m, d, xd, k, KAPPA_V, config, ix)
         x, _ = arm_twins.native_observe(m, d, ix)
         r = d.site_xmat[ix.site].reshape(3, 3)
         for n, v in zip(out, (x, f, te, tt, d.qpos.copy(), np.linalg.norm(arm.rot_error(r, arm.R_DES)))):
@@ -327,10 +327,10 @@ def test_cartesian_force_is_contact_force():
     jp, jr, c6 = np.zeros((3, m.nv)), np.zeros((3, m.nv)), np.zeros(6)
     checked = 0
     for i, x_d in enumerate(push_line(150, config.dt)):
-        arm.native_step(m, d, x_d, k, KAPPA_V, config, ix)  # leaves d after an mj_step2
+        arm_twins.native_step(m, d, x_d, k, KAPPA_V, config, ix)  # leaves d after an mj_step2
         if i < 80:
             continue
-        tau_c = (d.qfrc_constraint - arm.native_limit_torque(m, d))[ix.dadr]
+        tau_c = (d.qfrc_constraint - arm_twins.native_limit_torque(m, d))[ix.dadr]
         mujoco.mj_jacSite(m, d, jp, jr, ix.site)
         jac = np.vstack([jp[:, ix.dadr], jr[:, ix.dadr]])
         f = np.linalg.solve(jac @ jac.T + 1e-9 * np.eye(6), jac @ tau_c)[:3]

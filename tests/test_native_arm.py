@@ -1,8 +1,10 @@
 """The native arm backend (saphari_jax/engine/native/arm.py) against its NumPy twin, MJX and the truth.
 
-Oracles: `arm.native_step` (MuJoCo C stepped one physics step at a time from Python, with
-the ground-truth contact torques from the constraint forces) and, in a slow test, the MJX
-arm env on the same "actuators" controller.
+Oracles: `arm_twins.native_step` (MuJoCo C stepped one physics step at a time from Python,
+with the ground-truth contact torques from the constraint forces),
+`arm_twins.native_observations_loop` (the observation pass as one MuJoCo evaluation per
+control step from Python) and, in a slow test, the MJX arm env on the same "actuators"
+controller.
 """
 
 import dataclasses
@@ -12,9 +14,11 @@ import jax
 import numpy as np
 import pytest
 
+import arm_twins
 from experiments import push
 from saphari_jax.envs import arm
 from saphari_jax.engine.native import NativeBackendError, make_native_update
+from saphari_jax.engine.native import arm as native_arm
 from saphari_jax.engine.native.arm import NativeArm
 from test_arm import K_INIT, KAPPA_V, mjx_push_line, native_run, push_line, smooth
 
@@ -22,6 +26,9 @@ CONFIG = arm.ArmConfig(controller="actuators", duration=3.0)
 # mujoco.rollout and the Python loop run the same C code on the same model: rounding only
 # (measured 0.0 m and 3.6e-15 N m).
 ORACLE_TOL = 1e-10
+# The batched pass (mujoco.batch on the arm without gravity and gravcomp, NumPy over all
+# steps) against one MuJoCo evaluation per step: rounding only (measured 2e-14 N m, 4e-14 N).
+LOOP_TOL = 1e-12
 # The native f_ext is estimated from T_ext (as a real arm's force estimate); against the
 # simulated contact force over the 3 s push: measured 0.13 N max on 100 ms means.
 TOL_F_EST = 0.5  # N, 100 ms moving means of the norms
@@ -51,11 +58,11 @@ def native():
     ctrl = np.stack([schedule_ctrl(x_d, K_INIT * np.eye(3)),
                      schedule_ctrl(x_d, np.array([[600.0, 50, 0], [50, 300, 20], [0, 20, 500]]))])
     states, sens = sim.simulate(ctrl)
-    return sim, states, sim.observations(states, sens)
+    return sim, states, sens, sim.observations(states, sens)
 
 
 def test_native_arm_equals_numpy_loop(oracle, native):
-    sim, states, obs = native
+    sim, states, _, obs = native
     assert obs["x"].shape == (2, CONFIG.n_steps + 1, 3) and obs["tau_ext"].shape == (2, CONFIG.n_steps, 7)
     np.testing.assert_allclose(obs["x"][0, 0], sim.x0, atol=1e-12)
     np.testing.assert_allclose(obs["x"][0, 1:], oracle["x"], rtol=0, atol=ORACLE_TOL)
@@ -65,8 +72,33 @@ def test_native_arm_equals_numpy_loop(oracle, native):
     assert np.abs(obs["x"][1] - obs["x"][0]).max() > 1e-3  # the other stiffness differs
 
 
+def test_native_arm_pass_equals_per_step_loop(native):
+    sim, states, sens, obs = native
+    ref = arm_twins.native_observations_loop(sim, states, sens)
+    for k, v in ref.items():
+        np.testing.assert_allclose(obs[k], v, rtol=0, atol=LOOP_TOL, err_msg=k)
+    assert np.abs(ref["tau_ext"]).max() > 1.0  # in contact
+
+
+def test_native_arm_pass_is_the_same_in_chunks_over_threads(native, monkeypatch):
+    _, states, sens, obs = native
+    monkeypatch.setattr(native_arm, "CHUNK", 64)
+    many = NativeArm(CONFIG, nthread=3)
+    other = many.observations(states, sens)
+    assert len(many._batches) == 3
+    for k, v in obs.items():
+        np.testing.assert_array_equal(other[k], v, err_msg=k)
+
+
+def test_pass_model_refuses_a_model_it_does_not_match():
+    m = arm.mj_model(CONFIG, sensors=True)
+    m.body_gravcomp[m.body("link3").id] = 0.5  # gravity no longer cancels on the arm's dofs
+    with pytest.raises(RuntimeError, match="bias - passive"):
+        native_arm.pass_model(CONFIG, m, arm.arm_indices(m))
+
+
 def test_native_arm_estimates_against_truth(oracle, native):
-    _, _, obs = native
+    *_, obs = native
     tt, te = oracle["tau_true"], obs["tau_ext"][0]
     contact = np.linalg.norm(tt, axis=1) > 0
     assert contact.sum() > 150

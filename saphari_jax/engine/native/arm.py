@@ -5,8 +5,8 @@ own actuators (site transmissions, gravcomp, joint damping; `envs.arm.model`), s
 open-loop schedule x_d(t), K(t), kappa_v(t) becomes 15 controls per control step, held over
 the substeps, exactly as the MJX env holds them. `mujoco.rollout` steps the rollouts over
 threads and records, per physics step, the state and one joint-actuator-force sensor per
-arm joint. The per-control-step observations are then computed from the recorded states
-in float64 NumPy, with the same definitions as the MJX env:
+arm joint. The per-control-step observations follow from the recorded states, with the
+same definitions as the MJX env:
 
 * x, xd: the pusher site's position and velocity at the end of each control period;
 * tau_ext (T_ext of eq. 22): M(s) (qdot_{i+1} - qdot_i) / dt + (qfrc_bias - qfrc_passive)(s)
@@ -16,22 +16,105 @@ in float64 NumPy, with the same definitions as the MJX env:
   instead; the two agree to the estimate's error, tests/test_native_arm.py);
 * x_obj: the box centre at the end of each control period;
 * tau_ext_true: not available here (MuJoCo's constraint forces are not recorded); None.
+
+The model terms at s (M, bias - passive, J) and at the final state (x, xd) come from one
+MuJoCo evaluation per state, all B (N + 1) of them run in C by `mujoco.batch.Batch`
+(`forward` to the velocity stage) in chunks of `CHUNK` states, each chunk followed by NumPy
+over its arrays, the chunks spread over `nthread` threads: no Python runs per step. The
+evaluation uses a lean copy of the arm (`pass_model`): no actuators, contacts, constraints
+or sensors, and gravity off. On the arm's dofs gravity and the gravcomp of every arm link
+cancel (qfrc_bias holds g, qfrc_passive the same g), so bias - passive there is the
+Coriolis/centrifugal torque plus the joint damping either way; `pass_model` checks this,
+M and J against the simulated model. Against one MuJoCo evaluation per step from Python
+the results differ by rounding only (measured 3.1e-14 N m in tau_ext and 6e-14 N in f_ext
+on 96 pushing rollouts of 10 s).
+
+How, measured on the 2-core VM under a shared load, for 32 rollouts of 10 s (32 000
+control steps; their rollout takes 1.4-2.7 s on 2 threads):
+
+* one MuJoCo evaluation per step from Python: 0.51-0.93 s;
+* sensors recorded by `mujoco.rollout`: MuJoCo 4.0.1 has none giving qfrc_bias,
+  qfrc_passive, M a or a Jacobian (JOINTACTFRC is the actuator torque only): not possible;
+* the same functions in JAX through the public `mujoco.mjx` API (float64, vmapped over all
+  states, jitted once): 50-72 s after a 78 s compile, about 2 ms per state on this CPU;
+* `mujoco.batch.Batch` on the simulated model with contacts, constraints and sensors
+  off: 0.17 s in C plus 0.06 s NumPy; on `pass_model` (no transmissions of the 15 site
+  actuators, no gravcomp): 0.11 s plus 0.06 s, the one used (0.15-0.24 s in all).
+
+At batch 96 (benchmarks/bench_arm_native.py) the pass takes 0.35-0.44 s against 1.7 s
+for the per-step loop, about 7 % of the arm's rollout. The rollout itself stays the limit:
+the arm's physics step costs 1.25-1.6x the floating pusher's (15 site transmissions,
+gravcomp on 7 links, 13 dofs; 1.45 s vs 1.04 s for 16 rollouts of 10 s on one thread).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Optional
 
 import jax
 import mujoco
 import numpy as np
+from mujoco import batch as mj_batch
 from mujoco import rollout as mj_rollout
 
 from saphari_jax.envs import arm
 from saphari_jax.envs.pushing import box_centres
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
+_DSBL = mujoco.mjtDisableBit
+_PASS_OFF = _DSBL.mjDSBL_CONTACT | _DSBL.mjDSBL_CONSTRAINT | _DSBL.mjDSBL_SENSOR | _DSBL.mjDSBL_GRAVITY
+CHUNK = 2048  # states per `mujoco.batch` call of the observation pass
+CHECK_TOL = 1e-9  # relative: pass_model's M, bias - passive and J against the simulated model's
+
+
+def pass_model(config: arm.ArmConfig, m: mujoco.MjModel, ix: arm.ArmIndices) -> mujoco.MjModel:
+    """The model of the observation pass: `m`'s bodies and dofs without actuators, contacts,
+    constraints, sensors and gravity (module docstring), `m`'s joint damping.
+
+    Raises:
+      RuntimeError: its M, bias - passive or site Jacobian on the arm's dofs differ from `m`'s
+        at random states (e.g. an arm body without full gravcomp).
+    """
+    p = arm.mj_model(dataclasses.replace(config, controller="projected"))
+    if (p.nq, p.nv, p.nbody) != (m.nq, m.nv, m.nbody) or not np.array_equal(p.M_colind, m.M_colind):
+        raise RuntimeError("pass_model: the arm without actuators has another tree than the simulated one")
+    p.dof_damping[:], p.dof_dampingpoly[:] = m.dof_damping, m.dof_dampingpoly
+    p.opt.disableflags |= int(_PASS_OFF)
+    rng = np.random.default_rng(0)
+    dm, dp = arm.native_data(m), mujoco.MjData(p)
+    site_p = p.site("pusher").id
+    for _ in range(3):
+        dm.qpos[ix.qadr] += 0.3 * rng.standard_normal(arm.N_ARM)
+        dm.qvel[:] = rng.standard_normal(m.nv)
+        dp.qpos[:], dp.qvel[:] = dm.qpos, dm.qvel
+        terms = []
+        for mm, dd in ((m, dm), (p, dp)):
+            mujoco.mj_forward(mm, dd)
+            full = np.zeros((mm.nv, mm.nv))
+            mujoco.mj_fullM(mm, dd, full)
+            terms.append((full[np.ix_(ix.dadr, ix.dadr)], (dd.qfrc_bias - dd.qfrc_passive)[ix.dadr]))
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, dm, jp, jr, ix.site)
+        jac = _site_jacobian(p, ix, dp.site_xpos[None, site_p], dp.xaxis[None], dp.xanchor[None])[0]
+        for name, a, b in (("M", terms[1][0], terms[0][0]), ("bias - passive", terms[1][1], terms[0][1]),
+                           ("J", jac, np.vstack([jp, jr])[:, ix.dadr])):
+            if np.abs(a - b).max() > CHECK_TOL * max(1.0, np.abs(b).max()):
+                raise RuntimeError(f"pass_model: {name} on the arm's dofs differs from the simulated model's")
+    return p
+
+
+def _site_jacobian(m: mujoco.MjModel, ix: arm.ArmIndices, site_x, axis, anchor) -> np.ndarray:
+    """(S, 6, 7) site Jacobian on the arm's hinges: rows [z_j x (x - a_j); z_j].
+
+    site_x (S, 3) m; axis, anchor (S, njnt, 3): `xaxis`, `xanchor` of S states.
+    """
+    j = m.dof_jntid[ix.dadr]
+    z = axis[:, j]  # (S, 7, 3)
+    jp = np.cross(z, site_x[:, None] - anchor[:, j])
+    return np.concatenate([np.swapaxes(jp, 1, 2), np.swapaxes(z, 1, 2)], axis=1)
 
 
 class NativeArm:
@@ -56,7 +139,16 @@ class NativeArm:
         self.nu = m.nu
         self.iq = 1 + np.arange(m.nq)  # state columns of qpos (time comes first)
         self.iv = 1 + m.nq + np.arange(m.nv)  # ... and qvel
-        self._post = mujoco.MjData(m)
+        self.pass_model = pass_model(config, m, self.ix)
+        # the arm block of M's CSR entries: (row, column) in 0..6 and the entry index
+        rows = np.repeat(np.arange(m.nv), m.M_rownnz)
+        loc = np.full(m.nv, -1)
+        loc[self.ix.dadr] = np.arange(arm.N_ARM)
+        keep = (loc[rows] >= 0) & (loc[m.M_colind] >= 0)
+        self._m_entries = (loc[rows][keep], loc[m.M_colind][keep], np.flatnonzero(keep))
+        self._site = self.pass_model.site("pusher").id
+        self._batches: list = []  # one per worker thread of the observation pass
+        self._pool: Optional[ThreadPoolExecutor] = None
         self._buf: dict = {}
 
     @staticmethod
@@ -82,46 +174,90 @@ class NativeArm:
                            sensordata=sens, persistent_pool=True)
         return out, sens
 
+    def _rows(self, states: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """(B, R, C): columns `cols` of trajectory rows `rows` (row 0: the start; row j: after step j)."""
+        out = states[:, np.maximum(rows - 1, 0)[:, None], cols]
+        out[:, rows == 0] = self.state0[cols]
+        return out
+
+    def _worker_batches(self, nw: int) -> list:
+        """nw single-thread `mujoco.batch.Batch`es of `pass_model` (CHUNK states each) and their bound fields."""
+        while len(self._batches) < nw:
+            bt = mj_batch.Batch(self.pass_model, CHUNK, 1)
+            self._batches.append((bt, *(bt.bind(f) for f in ("qpos", "qvel", "M", "qfrc_bias", "qfrc_passive",
+                                                               "site_xpos", "xaxis", "xanchor"))))
+        return self._batches[:nw]
+
+    def _chunk(self, batch: tuple, lo: int, inputs: tuple, outputs: tuple) -> None:
+        """States lo .. lo + CHUNK of `inputs` (q, v, qdd, act) through one Batch into `outputs` (x, xd, tau, f)."""
+        bt, bq, bv, bm, bias, passive, sx, axis, anchor = batch
+        q, v, qdd, act = (a[lo:lo + CHUNK] for a in inputs)
+        k, ix, (r, c, e) = q.shape[0], self.ix, self._m_entries
+        bq[:k], bv[:k] = q, v
+        bt.forward(None if k == CHUNK else np.arange(k), stage=mujoco.mjtStage.mjSTAGE_VEL)
+        mk = np.zeros((k, arm.N_ARM, arm.N_ARM))
+        mk[:, r, c] = bm[:k, e]
+        mk[:, c, r] = bm[:k, e]
+        site_x = sx[:k, self._site]
+        jac = _site_jacobian(self.pass_model, ix, site_x, axis[:k], anchor[:k])
+        tau = np.einsum("sij,sj->si", mk, qdd) + (bias[:k] - passive[:k])[:, ix.dadr] - act
+        jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-9 * np.eye(6)
+        f = np.linalg.solve(jjt, jac @ tau[..., None])[:, :3, 0]  # least-squares wrench, force part
+        xd = np.einsum("sij,sj->si", jac[:, :3], v[:, ix.dadr])
+        for out, val in zip(outputs, (site_x, xd, tau, f)):
+            out[lo:lo + k] = val
+
+    def observe_states(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray, act: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Observations at S states from `pass_model`, in chunks over up to `nthread` threads.
+
+        Args:
+          q (S, nq), v (S, nv): the states; qdd (S, 7) rad/s^2 and act (S, 7) N m: the arm's
+            accelerations and actuator torques to take the model torque with.
+
+        Returns:
+          x (S, 3) m and xd (S, 3) m/s of the pusher site; tau = M qdd + qfrc_bias
+          - qfrc_passive - act (S, 7) N m on the arm's dofs; f (S, 3) N, the force part of
+          the least-squares wrench w with J^T w = tau.
+        """
+        s = q.shape[0]
+        outputs = (np.empty((s, 3)), np.empty((s, 3)), np.empty((s, arm.N_ARM)), np.empty((s, 3)))
+        starts = list(range(0, s, CHUNK))
+        nw = max(1, min(self.nthread, len(starts)))
+        batches = self._worker_batches(nw)
+
+        def work(w):
+            for lo in starts[w::nw]:
+                self._chunk(batches[w], lo, (q, v, qdd, act), outputs)
+
+        if nw == 1:
+            work(0)
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=self.nthread)
+            list(self._pool.map(work, range(nw)))
+        return outputs
+
     def observations(self, states: np.ndarray, sens: np.ndarray, sched=None) -> dict:
         """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3), tau_ext (B, N, 7).
 
         x and xd come from the site sensors (row m holds the sensors of the state after
-        physics step m); M, bias and passive from one evaluation per control step at s.
+        physics step m) and, at the final state, from `observe_states`, which gives tau_ext
+        and f_ext at every s.
         """
-        m, d, ix = self.model, self._post, self.ix
         b, ns, _ = states.shape
-        n, n_sub = ns // self.n_sub, self.n_sub
-        dadr, site, na = ix.dadr, ix.site, arm.N_ARM
+        n, n_sub, na, dadr = ns // self.n_sub, self.n_sub, arm.N_ARM, self.ix.dadr
         x, xd = np.empty((b, n + 1, 3)), np.empty((b, n + 1, 3))
         x[:, :n], xd[:, :n] = sens[:, ::n_sub, na:na + 3], sens[:, ::n_sub, na + 3:na + 6]
-        act = sens[..., :na].reshape(b, n, n_sub, na).mean(axis=2)  # (B, N, 7) mean qfrc_actuator
-        model_tau = np.empty((b, n, m.nv))  # M(s) qdd + bias(s) - passive(s)
-        jac = np.empty((b, n, 6, na))
-        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        mq, bias = np.zeros(m.nv), np.zeros(m.nv)
-        for r in range(b):
-            full = np.concatenate([self.state0[None], states[r]])  # (ns + 1, nstate): row j after step j
-            q_all, v_all = full[:, self.iq], full[:, self.iv]
-            d.qpos[:], d.qvel[:] = q_all[-1], v_all[-1]  # the final state has no sensor row
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            mujoco.mj_jacSite(m, d, jp, None, site)
-            x[r, n], xd[r, n] = d.site_xpos[site], jp @ d.qvel
-            qdd = (v_all[n_sub::n_sub] - v_all[:-1:n_sub]) / self.dt  # (N, nv) over each period
-            for i in range(n):
-                s = (i + 1) * n_sub - 1  # the state the period's last substep started from
-                d.qpos[:], d.qvel[:] = q_all[s], v_all[s]
-                mujoco.mj_kinematics(m, d)
-                mujoco.mj_comPos(m, d)
-                mujoco.mj_crb(m, d)
-                mujoco.mj_comVel(m, d)
-                mujoco.mj_passive(m, d)
-                mujoco.mj_rne(m, d, 0, bias)
-                mujoco.mj_mulM(m, d, mq, qdd[i])
-                mujoco.mj_jacSite(m, d, jp, jr, site)
-                model_tau[r, i] = mq + bias - d.qfrc_passive
-                jac[r, i, :3], jac[r, i, 3:] = jp[:, dadr], jr[:, dadr]
-        tau = model_tau[..., dadr] - act
-        jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-9 * np.eye(6)
-        f = np.linalg.solve(jjt, (jac @ tau[..., None]))[..., :3, 0]  # least-squares wrench, force part
-        return {"x": x, "xd": xd, "f_ext": f, "tau_ext": tau, "x_obj": box_centres(m, states, n_sub)}
+        ends = n_sub * np.arange(n + 1)  # trajectory rows at the control steps
+        v_arm = self._rows(states, ends, self.iv[dadr])  # (B, N+1, 7)
+        qdd, act = np.zeros((b, n + 1, na)), np.zeros((b, n + 1, na))  # the final state: no period
+        qdd[:, :n] = (v_arm[:, 1:] - v_arm[:, :-1]) / self.dt
+        act[:, :n] = sens[..., :na].reshape(b, n, n_sub, na).mean(axis=2)  # mean qfrc_actuator
+        at = np.append(ends[1:] - 1, ns)  # each s, then the final state
+        flat = lambda a: a.reshape(b * (n + 1), -1)  # noqa: E731
+        xs, xds, tau, f = (a.reshape(b, n + 1, -1) for a in self.observe_states(
+            flat(self._rows(states, at, self.iq)), flat(self._rows(states, at, self.iv)), flat(qdd), flat(act)))
+        x[:, n], xd[:, n] = xs[:, n], xds[:, n]
+        return {"x": x, "xd": xd, "f_ext": f[:, :n], "tau_ext": tau[:, :n],
+                "x_obj": box_centres(self.model, states, n_sub)}

@@ -5,8 +5,7 @@ One module per part, their public names re-exported here:
 * `config`: the task's constants (X_START, X_GOAL, R_DES, ...), `ArmConfig`, `arm_indices`;
 * `ik`: the pusher's inverse kinematics and the workspace check;
 * `model`: the MJCF scene and its edits, the "actuators" controller, the IK start keyframe;
-* `env`: `make_env`, the MJX env (both controllers, T_ext estimate and ground truth);
-* `twin`: the env's control step on native MuJoCo in NumPy.
+* `env`: `make_env`, the MJX env (both controllers, T_ext estimate and ground truth).
 """
 
 from saphari_jax.envs.arm.config import (ARM_JOINTS, CONTROLLERS, N_ARM, Q_REST, R_DES, X_GOAL, X_START,
@@ -15,11 +14,10 @@ from saphari_jax.envs.arm.ik import reach_check, rot_error, solve_ik
 from saphari_jax.envs.arm.model import (ASSET, BOX_ASIDE_XY, asset_path, impedance_controls, mj_model,
                                         native_data)
 from saphari_jax.envs.arm.env import ArmObs, ArmState, make_env
-from saphari_jax.envs.arm.twin import native_control, native_limit_torque, native_step
 
 __all__ = [
     # submodules (listed so the API reference documents them)
-    "config", "env", "ik", "model", "twin",
+    "config", "env", "ik", "model",
     # config
     "ARM_JOINTS", "CONTROLLERS", "N_ARM", "Q_REST", "R_DES", "X_GOAL", "X_START",
     "ArmConfig", "ArmIndices", "arm_indices", "enable_precision",
@@ -29,6 +27,4 @@ __all__ = [
     "ASSET", "BOX_ASIDE_XY", "asset_path", "impedance_controls", "mj_model", "native_data",
     # env
     "ArmObs", "ArmState", "make_env",
-    # twin
-    "native_control", "native_limit_torque", "native_step",
 ]
