@@ -41,10 +41,11 @@ control steps; their rollout takes 1.4-2.7 s on 2 threads):
   off: 0.17 s in C plus 0.06 s NumPy; on `pass_model` (no transmissions of the 15 site
   actuators, no gravcomp): 0.11 s plus 0.06 s, the one used (0.15-0.24 s in all).
 
-At batch 96 (benchmarks/bench_arm_native.py) the pass takes 0.35-0.44 s against 1.7 s
-for the per-step loop, about 7 % of the arm's rollout. The rollout itself stays the limit:
-the arm's physics step costs 1.25-1.6x the floating pusher's (15 site transmissions,
-gravcomp on 7 links, 13 dofs; 1.45 s vs 1.04 s for 16 rollouts of 10 s on one thread).
+At batch 96 (benchmarks/bench_arm_native.py, 10 s rollouts) the pass takes 0.31-0.52 s
+against 1.56 s for the per-step loop, 4-6 % of the arm's rollout, which stays the limit:
+the arm's physics step costs about 1.35x the floating pusher's (15 site transmissions,
+gravcomp on 7 links, 13 dofs), so its rollout alone runs at 0.73-0.74x the pusher's and
+the whole native rollout at 0.71x (0.56x with the per-step loop).
 """
 
 from __future__ import annotations
