@@ -132,3 +132,60 @@ def test_feedback_policy_is_refused(setup):
     nat = native_batched_rollout(CFG.physics_config(), basis, cost, policy=pol, nthread=1)
     with pytest.raises(NativeBackendError, match="MJX backend"):
         nat(jax.tree.map(lambda a: a[:1], params), w, jax.random.split(jax.random.key(0), 1))
+
+
+def test_observe_in_chunks_equals_one_rollout_call(setup):
+    """`NativePushing.observe` (chunks over worker threads) == observations(simulate(...)), bit for bit."""
+    from saphari_jax import cdmp
+    from saphari_jax.engine import native
+    from saphari_jax.engine.native.pushing import NativePushing
+
+    env, basis, cost, learner, state, params, w = setup
+    pc = CFG.physics_config()
+    ref = NativePushing(pc, nthread=2)
+    dtype = jnp.asarray(0.0).dtype
+    one = native._schedule_fn(cdmp.cdmp_policy(basis), pc.n_steps, ref.controls, jnp.asarray(ref.x0, dtype), dtype)
+    keys = jax.random.split(jax.random.key(4), 5)
+    sched = jax.tree.map(np.asarray, jax.vmap(one)(params, keys))
+    states, sens = ref.simulate(sched.ctrl)
+    want = ref.observations(states, sens, sched)
+    for chunk in (1, 2, 5):
+        got = NativePushing(pc, nthread=2, chunk=chunk).observe(sched.ctrl, sched)
+        assert sorted(got) == sorted(want)
+        for k in want:
+            np.testing.assert_array_equal(got[k], want[k])
+
+
+def test_pipelined_update_equals_host_update(setup):
+    """S = 3 learners asked one by one, their rollouts stepped while the next is asked ==
+    `learn.make_host_update` over one `mujoco.rollout` call, bit for bit, over two updates."""
+    from saphari_jax import cdmp
+    from saphari_jax.engine import learn, native
+
+    env, basis, cost, learner, state, params, w = setup
+    pc = CFG.physics_config()
+    upd = native.make_native_update(learner, pc, basis, cost, batched=True, nthread=2)
+    sim = upd.sim
+    dtype = native._dtype()
+    one = native._schedule_fn(cdmp.cdmp_policy(basis), pc.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    score_one = native._score_fn(cost, pc.dt, pc.bound, False, sim.obs_type)
+
+    def simulate(sched):
+        lead = sched.kappa_v.shape[:-1]
+        flat = native._flat(sched, lead)
+        obs = sim.observations(*sim.simulate(flat.ctrl), flat)
+        return {k: jnp.asarray(v.reshape(lead + v.shape[1:]), dtype) for k, v in obs.items()}
+
+    ref = learn.make_host_update(learner, jax.vmap(one), simulate,
+                                 lambda cp, obs, s: jax.vmap(score_one, in_axes=(None, 0, 0))(cp, obs, s),
+                                 batched=True)
+    assert native._learner_chunk(3) == 1
+    states = jax.tree.map(lambda a: jnp.stack([a] * 3), state)
+    ws = jax.tree.map(lambda a: jnp.stack([a] * 3), w)
+    got, want = states, states
+    for n in range(2):
+        keys = jax.random.split(jax.random.key(10 + n), 3)
+        got, info_got = upd(got, ws, keys)
+        want, info_want = ref(want, ws, keys)
+        for a, b in zip(jax.tree.leaves((got, info_got)), jax.tree.leaves((want, info_want))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
