@@ -47,8 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="benchmarks/results", help="output folder (default: %(default)s)")
     p.add_argument("--tag", default="native_ceiling", help="file stem (default: %(default)s)")
     p.add_argument("--cli-runs", type=int, default=2, help="CLI runs (the first may fill the compile cache)")
-    p.add_argument("--cli-tree", nargs="+", default=["."], metavar="DIR",
-                   help="checkouts to run the CLI from, in turn (e.g. an older commit's, for a before/after)")
+    p.add_argument("--cli-tree", nargs="+", default=["."], metavar="DIR[=LABEL]",
+                   help="checkouts to run the CLI from, in turn each run (e.g. an older commit's, for a "
+                        "before/after); LABEL names the code (default: its git commit)")
     p.add_argument("--loop-rollouts", type=int, default=12, help="rollouts of the first update the loop replays")
     p.add_argument("--repeats", type=int, default=2, help="timed calls per figure (best kept)")
     p.add_argument("--skip", nargs="*", default=[], choices=PARTS, help="parts to leave out")
@@ -258,29 +259,28 @@ def _tree_rev(tree: str) -> str:
     return (p.stdout.strip() or os.path.abspath(tree)) + (" + changes" if dirty else "")
 
 
-def bench_cli(rec, first, args):
-    runs = [(i, tree) for i in range(args.cli_runs) for tree in args.cli_tree]
-    for i, tree in runs:
-        out = tempfile.mkdtemp(prefix="bench_native_")
-        cmd = [sys.executable, "-m", "saphari_jax.cli", *SWEEP, "--out", out, "--overwrite"]
-        cache = _cache_files()
-        with Load() as load:
-            t0 = time.perf_counter()
-            p = subprocess.run(cmd, capture_output=True, text=True, cwd=tree)
-            t = time.perf_counter() - t0
-        if p.returncode:
-            raise RuntimeError(f"bench_native: {' '.join(cmd)} failed:\n{p.stderr[-2000:]}")
-        try:
-            with open(os.path.join(out, "summary.json")) as f:
-                timing = json.load(f).get("timing_s")
-        except (OSError, ValueError):
-            timing = None
-        shutil.rmtree(out, ignore_errors=True)
-        steps = first.n_calls * first.steps
-        rec.add(part="cli", what=f"saphari-jax sweep (native), run {i + 1}, code {_tree_rev(tree)}",
-                tree=os.path.abspath(tree), rollouts=first.n_calls * first.b, seconds=t, physics_steps=steps,
-                physics_steps_per_s=steps / t, cache_files_before=cache, sweep_timing_s=timing,
-                command=" ".join(["saphari-jax"] + SWEEP), **load.row())
+def bench_cli(rec, first, tree: str, label: str, run: int):
+    """One whole sweep CLI run from checkout `tree` (a subprocess, wall time launch to exit)."""
+    out = tempfile.mkdtemp(prefix="bench_native_")
+    cmd = [sys.executable, "-m", "saphari_jax.cli", *SWEEP, "--out", out, "--overwrite"]
+    cache = _cache_files()
+    with Load() as load:
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=tree)
+        t = time.perf_counter() - t0
+    if p.returncode:
+        raise RuntimeError(f"bench_native: {' '.join(cmd)} failed:\n{p.stderr[-2000:]}")
+    try:
+        with open(os.path.join(out, "summary.json")) as f:
+            timing = json.load(f).get("timing_s")
+    except (OSError, ValueError):
+        timing = None
+    shutil.rmtree(out, ignore_errors=True)
+    steps = first.n_calls * first.steps
+    rec.add(part="cli", what=f"saphari-jax sweep (native), code {label}, run {run}", code=label,
+            tree=os.path.abspath(tree), rollouts=first.n_calls * first.b, seconds=t, physics_steps=steps,
+            physics_steps_per_s=steps / t, cache_files_before=cache, sweep_timing_s=timing,
+            command=" ".join(["saphari-jax"] + SWEEP), **load.row())
 
 
 def bench_profile(rec, first, args):
@@ -380,20 +380,34 @@ class Recorder:
         rates = [r["physics_steps_per_s"] for r in self.rows if r["part"] == part]
         return max(rates) if rates else None
 
+    def _bracket(self, i: int, part: str) -> float | None:
+        """Mean rate of `part`'s measurements just before and just after row i."""
+        before = [r for r in self.rows[:i] if r["part"] == part][-1:]
+        after = [r for r in self.rows[i + 1:] if r["part"] == part][:1]
+        rates = [r["physics_steps_per_s"] for r in before + after]
+        return float(np.mean(rates)) if rates else None
+
     def summary(self) -> dict:
-        """The ratios of this checkout's last CLI run (and every other checkout's last run)."""
-        loop, ceil = self.rate("loop"), self.rate("ceiling")
-        s = {"loop_steps_per_s": loop, "ceiling_steps_per_s": ceil,
-             "ceiling_vs_loop": ceil / loop if loop and ceil else None}
-        last = {r["tree"]: r for r in self.rows if r["part"] == "cli"}
-        for tree, r in last.items():
-            rate = r["physics_steps_per_s"]
-            fig = {"code": r["what"].split("code ")[-1], "steps_per_s": rate, "seconds": r["seconds"],
-                   "vs_loop": rate / loop if loop else None, "vs_ceiling": rate / ceil if ceil else None}
-            if tree == os.path.abspath("."):
-                s["cli"] = fig
-            else:
-                s.setdefault("cli_other", []).append(fig)
+        """Each CLI run against the loop and ceiling measured right before and after it; per code
+        the median over its runs (and the range)."""
+        s = {"loop_steps_per_s_best": self.rate("loop"), "ceiling_steps_per_s_best": self.rate("ceiling")}
+        by_code: dict = {}
+        for i, r in enumerate(self.rows):
+            if r["part"] != "cli":
+                continue
+            loop, ceil = self._bracket(i, "loop"), self._bracket(i, "ceiling")
+            r["loop_bracket_steps_per_s"], r["ceiling_bracket_steps_per_s"] = loop, ceil
+            r["vs_loop"] = r["physics_steps_per_s"] / loop if loop else None
+            r["vs_ceiling"] = r["physics_steps_per_s"] / ceil if ceil else None
+            r["ceiling_vs_loop"] = ceil / loop if loop and ceil else None
+            by_code.setdefault(r["code"], []).append(r)
+        for code, runs in by_code.items():
+            med = lambda k: float(np.median([r[k] for r in runs])) if all(r[k] for r in runs) else None  # noqa: E731
+            rng = lambda k: [min(r[k] for r in runs), max(r[k] for r in runs)] if all(r[k] for r in runs) else None  # noqa: E731
+            s.setdefault("cli", {})[code] = {
+                "runs": len(runs), "steps_per_s": med("physics_steps_per_s"), "seconds": med("seconds"),
+                "vs_loop": med("vs_loop"), "vs_loop_range": rng("vs_loop"), "vs_ceiling": med("vs_ceiling"),
+                "vs_ceiling_range": rng("vs_ceiling"), "ceiling_vs_loop": med("ceiling_vs_loop")}
         return s
 
     def write(self):
@@ -416,16 +430,20 @@ def markdown(data: dict) -> str:
              f"- sweep: `saphari-jax {' '.join(SWEEP)}`: {m.get('sweep', '')}", "",
              "env-steps = physics steps (2 ms) summed over every rollout. `others cores`: CPU that the "
              "machine's other processes used during the measurement.", "",
-             *(f"**whole CLI ({c['code']}) {_k(c['steps_per_s'])} env-steps/s = {f(c['vs_loop'])} x the plain loop "
-               f"({_k(s['loop_steps_per_s'])}), {f(c['vs_ceiling'])} x the ceiling ({_k(s['ceiling_steps_per_s'])}; "
-               f"ceiling / loop {f(s['ceiling_vs_loop'])})**" for c in ([s["cli"]] if "cli" in s else [])),
-             *(f"- other checkout ({c['code']}): {_k(c['steps_per_s'])} env-steps/s = {f(c['vs_loop'])} x the loop, "
-               f"{f(c['vs_ceiling'])} x the ceiling" for c in s.get("cli_other", [])), "",
-             "| part | what | rollouts | s | env-steps/s | others cores | load avg |", "|---|---|---|---|---|---|---|"]
+             "Ratios: each CLI run against the mean of the loop (ceiling) measured right before and right "
+             "after it; per code the median over its runs [range].", "",
+             *(f"- **code {code}: whole CLI {_k(c['steps_per_s'])} env-steps/s, {f(c['seconds'], 4)} s; "
+               f"{f(c['vs_loop'])} x the plain loop {c['vs_loop_range'] and [round(v, 2) for v in c['vs_loop_range']]}, "
+               f"{f(c['vs_ceiling'])} x the ceiling {c['vs_ceiling_range'] and [round(v, 3) for v in c['vs_ceiling_range']]} "
+               f"({c['runs']} runs; ceiling / loop {f(c['ceiling_vs_loop'])})**" for code, c in s.get("cli", {}).items()),
+             "",
+             "| part | what | rollouts | s | env-steps/s | vs loop | vs ceiling | others cores | load avg |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["part"] in ("loop", "ceiling", "cli"):
             lines.append(f"| {r['part']} | {r['what']} | {r['rollouts']} | {r['seconds']:.2f} | "
-                         f"{_k(r['physics_steps_per_s'])} | {r['others_cores']} | {r['loadavg_1min']} |")
+                         f"{_k(r['physics_steps_per_s'])} | {f(r.get('vs_loop'))} | {f(r.get('vs_ceiling'))} | "
+                         f"{r['others_cores']} | {r['loadavg_1min']} |")
     cli = [r for r in rows if r["part"] == "cli" and r.get("sweep_timing_s")]
     if cli:
         lines += ["", "## Where the CLI's wall time goes (the sweep's own timing_s)", "",
@@ -470,15 +488,16 @@ def main(args: argparse.Namespace) -> int:
     meta["sweep"] = (f"S={first.sched.kappa_v.shape[0]} learners x {first.sched.kappa_v.shape[1]} rollouts x "
                      f"N={first.pcfg.n_steps} x {first.pcfg.n_substeps} substeps per update, "
                      f"{first.n_calls} updates incl. the final evaluation")
-    for note in (", before the CLI", ""):
-        if note == "" and "cli" in skip:
-            break
+    trees = [t.split("=", 1) if "=" in t else (t, _tree_rev(t)) for t in args.cli_tree]
+    runs = [(i + 1, tree, label) for i in range(args.cli_runs) for tree, label in trees] if "cli" not in skip else []
+    for j in range(len(runs) + 1):  # loop and ceiling around every CLI run
+        note = "" if not runs else f", before CLI run {j + 1}" if j < len(runs) else ", after the last CLI run"
         if "loop" not in skip:
-            bench_loop(rec, first, args, note or ", after the CLI")
+            bench_loop(rec, first, args, note)
         if "ceiling" not in skip:
-            bench_ceiling(rec, first, args, note or ", after the CLI")
-        if note and "cli" not in skip:
-            bench_cli(rec, first, args)
+            bench_ceiling(rec, first, args, note)
+        if j < len(runs):
+            bench_cli(rec, first, runs[j][1], runs[j][2], runs[j][0])
     if "profile" not in skip:
         bench_profile(rec, first, args)
     if "scaling" not in skip:
