@@ -18,7 +18,7 @@ from saphari_jax.costs import (PushingWeights, path_cost, pushing_cost, pushing_
 from saphari_jax.cpi2 import (CPI2, CPI2Hyper, CPI2Info, CPI2State, cpi2, hyper, probabilities,
                               temporal_weights, validate_hyper)
 from saphari_jax.demos import fit_cdmp, min_jerk, synthetic_demos
-from saphari_jax import basis, cdmp, costs, demos, engine, modulation, noise, types
+from saphari_jax import basis, cdmp, config, costs, demos, engine, modulation, noise, types
 from saphari_jax.modulation import (Obstacle, PointCloud, ellipsoid, gamma_params, integrate,
                                     modulated_velocity, modulation_matrix, optimal_velocity,
                                     point_cloud, quadratic_lyapunov, solve_lyapunov, sphere)
@@ -39,7 +39,7 @@ def __getattr__(name):
 
 __all__ = [
     # submodules (one idea each; listed so the API reference documents them)
-    "basis", "cdmp", "costs", "demos", "engine", "envs", "noise", "types",
+    "basis", "cdmp", "config", "costs", "demos", "engine", "envs", "noise", "types",
     "modulation",
     # the functional API
     "Obstacle", "PointCloud", "ellipsoid", "gamma_params", "integrate",
