@@ -9,7 +9,7 @@ Measured in one run, each against its baseline:
   (b) the full pushing step via the engine (`batched_rollout`: CDMP policy, impedance law
       at every substep, MJX physics, on-device costs)
   (c) a whole C-PI2 update (`make_update`), S learners vmapped (MJX), and the native
-      update (`native.make_native_update`, S learners pipelined over the CPU threads)
+      update (`native.make_native_update`, S learners in one `mujoco.rollout` call)
   (d) MuJoCo C `mj_step` in a Python loop, impedance law in NumPy  -- baseline of the rest
   (e) `mujoco.rollout` with the impedance law inside MuJoCo (native model), controls
       precomputed, 1 and all threads; and the native backend's full rollout (+ JAX costs)
@@ -243,11 +243,10 @@ def _native_nominal(pcfg, basis, theta):
     import jax
     import jax.numpy as jnp
 
+    from saphari_jax import native
     from saphari_jax.cdmp import cdmp_policy
-    from saphari_jax.engine import native
-    from saphari_jax.engine.native.pushing import NativePushing
 
-    sim = NativePushing(pcfg, nthread=1)
+    sim = native.NativePushing(pcfg, nthread=1)
     dt = jnp.asarray(0.0).dtype
     sched = native._schedule_fn(cdmp_policy(basis), pcfg.n_steps, sim.controls, jnp.asarray(sim.x0, dt), dt)
     p1 = jax.tree.map(lambda a: a[None], theta)
@@ -314,13 +313,13 @@ def bench_loop(rec, pcfg, basis, theta, duration, note=""):
 
 def bench_rollout(rec, pcfg, basis, theta, batches, loop_rate, repeats):
     """(e) mujoco.rollout with the impedance law inside MuJoCo, 1 and all threads."""
-    from saphari_jax.engine.native.pushing import NativePushing
+    from saphari_jax import native
 
     _, s, _, _ = _native_nominal(pcfg, basis, theta)
     ctrl1 = np.asarray(s.ctrl, np.float64)
     ncpu = os.cpu_count() or 1
     for nthread in sorted({1, ncpu}):
-        sim = NativePushing(pcfg, nthread=nthread)
+        sim = native.NativePushing(pcfg, nthread=nthread)
         for b in batches:
             ctrl = np.broadcast_to(ctrl1, (b,) + ctrl1.shape).copy()
             sim.simulate(ctrl)  # warm the pool and buffers
@@ -335,7 +334,7 @@ def bench_native_full(rec, pcfg, basis, cost, theta, w, batches, loop_rate, repe
     """Native backend: JAX schedule -> mujoco.rollout (all threads) -> JAX costs."""
     import jax
 
-    from saphari_jax.engine import native
+    from saphari_jax import native
 
     f = native.native_batched_rollout(pcfg, basis, cost)
     for b in batches:

@@ -7,13 +7,10 @@ physics step. Per rollout batch:
 1. the schedules and their actuator controls are computed in JAX from the policy
    parameters (`Schedule`);
 2. a simulator (`pushing.NativePushing`, `arm.NativeArm`; `make_simulator`) steps them with
-   `mujoco.rollout` over `nthread` threads and returns per-control-step observations (the
-   pusher's workers step and observe chunks of rollouts in the background, `submit`, so
-   the next learners' schedules are computed meanwhile);
+   `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
 3. the rollouts are scored by the engine's own scoring (`rollout.score`), and learning
-   runs the engine's own loop (`learn.make_host_update`; for the pusher its pipelined form
-   `_pipelined_update`, same jitted ask and tell), so MJX and native differ only in who
-   steps the physics.
+   runs the engine's own loop (`learn.make_host_update`), so MJX and native differ only in
+   who steps the physics.
 
 Physics is float64 (MuJoCo C); costs follow JAX's default dtype. Policies whose x_d or K
 depend on the state (a DS modulation policy) cannot run here and are refused with
@@ -31,13 +28,12 @@ import numpy as np
 
 from saphari_jax.basis import Basis
 from saphari_jax.cdmp import CDMPParams, cdmp_policy
-from saphari_jax.cpi2 import CPI2, CPI2State
+from saphari_jax.cpi2 import CPI2
 from saphari_jax.engine import learn
 from saphari_jax.engine.rollout import score
 from saphari_jax.types import Action, Cost, Obs, Policy, RolloutResult
 
 ASYM_TOL = 1e-9  # relative |K - K^T| above which K is refused: the actuators realise symmetric K
-ASK_CHUNKS = 4  # ask calls per batched update; a chunk's rollouts start while the next chunk is asked
 # config class name -> (module, simulator class): simulators load when first used
 SIMULATORS = {"PushingConfig": ("saphari_jax.engine.native.pushing", "NativePushing"),
               "ArmConfig": ("saphari_jax.engine.native.arm", "NativeArm")}
@@ -151,19 +147,11 @@ def _n_steps_check(name: str, config, basis: Basis) -> None:
         raise ValueError(f"{name}: config.n_steps={config.n_steps} != basis N={basis.h.shape[0]}")
 
 
-def _flat(sched: Schedule, lead: tuple) -> Schedule:
-    """The schedules with their leading axes `lead` merged into one (NumPy views)."""
-    return jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):]), sched)
-
-
 def _observe(sim, sched: Schedule, lead: tuple, dtype) -> dict:
     """Simulates the schedules (leading axes `lead`) and returns the observations, reshaped back."""
-    flat = _flat(sched, lead)
-    if hasattr(sim, "observe"):  # stepping and observing in chunks over the threads
-        obs = sim.observe(flat.ctrl, flat)
-    else:
-        states, sens = sim.simulate(flat.ctrl)
-        obs = sim.observations(states, sens, flat)
+    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
+    states, sens = sim.simulate(flat(sched.ctrl))
+    obs = sim.observations(states, sens, jax.tree.map(flat, sched))
     return {k: jnp.asarray(v.reshape(lead + v.shape[1:]), dtype) for k, v in obs.items()}
 
 
@@ -247,9 +235,8 @@ def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate
     host-side `update(state, cost_params, key) -> (state, UpdateInfo)` with the same key use,
     shapes and results as the MJX update (up to physics rounding). With `batched=True`,
     `state`, `cost_params` and `key` carry a leading S axis (S learners, as
-    `jax.vmap(make_update(...))` takes them) and all S (K - sigma + evaluate) rollouts share
-    the simulator's threads (the pusher: chunks of learners asked and stepped in a pipeline,
-    `_pipelined_update`).
+    `jax.vmap(make_update(...))` takes them) and all S (K - sigma + evaluate) rollouts run in
+    one `mujoco.rollout` call across the threads.
     """
     _n_steps_check("make_native_update", config, basis)
     sim = make_simulator(config, nthread)
@@ -261,62 +248,9 @@ def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate
         _check(False, sched.asym)
         return _observe(sim, sched, sched.kappa_v.shape[:-1], dtype)  # lead (S, n_roll) or (n_roll,)
 
-    prepare = jax.vmap(sched_one)
-    score_b = lambda cp, obs, sched: jax.vmap(score_one, in_axes=(None, 0, 0))(cp, obs, sched)  # noqa: E731
-    if hasattr(sim, "submit"):
-        update = _pipelined_update(learner, prepare, sim, score_b, dtype, evaluate, batched)
-    else:
-        update = learn.make_host_update(learner, prepare, simulate, score_b, evaluate=evaluate, batched=batched)
+    update = learn.make_host_update(
+        learner, jax.vmap(sched_one), simulate,
+        lambda cp, obs, sched: jax.vmap(score_one, in_axes=(None, 0, 0))(cp, obs, sched),
+        evaluate=evaluate, batched=batched)
     update.sim = sim
-    return update
-
-
-def _learner_chunk(s: int) -> int:
-    """Learners per ask call: the largest divisor of s up to ceil(s / ASK_CHUNKS) (one compiled shape)."""
-    return max(d for d in range(1, -(-s // ASK_CHUNKS) + 1) if s % d == 0)
-
-
-def _pipelined_update(learner: CPI2, prepare: Callable, sim, score: Callable, dtype, evaluate: bool,
-                      batched: bool) -> Callable:
-    """`learn.make_host_update(learner, prepare, ..., score, evaluate, batched)` for a simulator with `submit`.
-
-    The same jitted ask and tell and the same results; with `batched`, ask runs on chunks of
-    `_learner_chunk(S)` learners and each chunk's rollouts start on the simulator's workers
-    at once, so they run while the next chunk is asked. The first call compiles tell while
-    its rollouts run.
-    """
-    def ask_one(state, key):
-        params, state, batch, keys = learn.ask_batch(learner, state, key, evaluate)
-        return params, state, prepare(batch, keys)
-
-    def tell_one(state, params, cost_params, obs, prepared):
-        return learn.tell_batch(learner, state, params, score(cost_params, obs, prepared), evaluate)
-
-    ask = jax.jit(jax.vmap(ask_one) if batched else ask_one)
-    tell = jax.jit(jax.vmap(tell_one) if batched else tell_one)
-    cat = lambda *xs: np.concatenate([np.asarray(x) for x in xs])  # noqa: E731
-    first = [True]
-
-    def update(state: CPI2State, cost_params, key):
-        s = key.shape[0] if batched else 1
-        c = _learner_chunk(s) if batched else s
-        parts, jobs = [], []
-        for a in range(0, s, c):
-            part = ask(state, key) if c == s else ask(jax.tree.map(lambda x: np.asarray(x)[a:a + c], state),
-                                                      key[a:a + c])
-            _check(False, part[2].asym)
-            lead = part[2].kappa_v.shape[:-1]  # (c, n_roll) or (n_roll,)
-            flat = _flat(part[2], lead)
-            jobs.append((sim.submit(flat.ctrl, flat), lead))
-            parts.append(part)
-        params, state, prepared = parts[0] if len(parts) == 1 else jax.tree.map(cat, *parts)
-        if first[0]:  # compile (or load) tell while the workers step the rollouts
-            lead = prepared.kappa_v.shape[:-1]
-            shapes = {k: jax.ShapeDtypeStruct(lead + v.shape[1:], dtype) for k, v in jobs[0][0].out.items()}
-            tell.lower(state, params, cost_params, shapes, prepared).compile()
-            first[0] = False
-        obs = [{k: v.reshape(ld + v.shape[1:]) for k, v in job.result().items()} for job, ld in jobs]
-        obs = obs[0] if len(obs) == 1 else jax.tree.map(cat, *obs)
-        return tell(state, params, cost_params, {k: jnp.asarray(v, dtype) for k, v in obs.items()}, prepared)
-
     return update

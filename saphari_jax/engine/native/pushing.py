@@ -20,8 +20,6 @@ qfrc_constraint_k = m (v_{k+1} - v_k) / h - [K (x_d - x_k) - kappa_v v_k] (Euler
 from __future__ import annotations
 
 import os
-import queue
-from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Optional
 
 import jax
@@ -35,7 +33,6 @@ from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.types import Obs
 
 NU = 12  # actuators of the native model (module docstring)
-CHUNK = 2  # rollouts per task of `NativePushing.observe`
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
 
 
@@ -74,18 +71,14 @@ class NativePushing:
     """The native pushing simulator: model, one MjData per thread, `mujoco.rollout` stepping.
 
     Interface shared with `arm.NativeArm`: `controls`, `simulate`, `observations`,
-    `obs_type`, `x0`, `nthread`, `n_steps`. `observe` is `observations(*simulate(...))` in
-    chunks of `chunk` rollouts over `nthread` worker threads, each stepping its chunk with
-    its own MjData and then reducing it to observations while the others step theirs;
-    `submit` starts it and returns at once.
+    `obs_type`, `x0`, `nthread`, `n_steps`.
     """
 
     obs_type = Obs
 
     def __init__(self, config: pushing.PushingConfig = pushing.PushingConfig(),
-                 nthread: Optional[int] = None, chunk: int = CHUNK):
+                 nthread: Optional[int] = None):
         self.config = config.validate()
-        self.chunk = max(1, int(chunk))
         self.model = native_model(config)
         self.nthread = int(nthread or os.cpu_count() or 1)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
@@ -103,8 +96,6 @@ class NativePushing:
         self.iq = 1 + qadr  # state columns of the pusher's qpos (time comes first)
         self.iv = 1 + m.nq + dadr  # ... and qvel
         self._buf: dict = {}
-        self._pool: Optional[ThreadPoolExecutor] = None  # `observe`'s workers, started on first use
-        self._free: queue.SimpleQueue = queue.SimpleQueue()  # their idle `_Worker`s
 
     def controls(self, x_d: jax.Array, k: jax.Array, kappa_v: jax.Array) -> jax.Array:
         """ctrl (12,) of one control step (traceable)."""
@@ -130,45 +121,6 @@ class NativePushing:
                            initial_warmstart=warm, state=out, persistent_pool=True)
         return out, None
 
-    def observe(self, ctrl: np.ndarray, sched) -> dict:
-        """`observations(*simulate(ctrl), sched)`, bit for bit, in chunks over the worker threads.
-
-        ctrl (B, N, 12) per control step; `sched`'s x_d, k, kappa_v with the same leading B.
-        Only `chunk` rollouts' full states exist at a time per worker.
-        """
-        return self.submit(ctrl, sched).result()
-
-    def submit(self, ctrl: np.ndarray, sched) -> "Job":
-        """Starts `observe(ctrl, sched)` on the workers and returns at once; `Job.result()` waits.
-
-        Jobs run in submission order; `Job.out` holds the (B, ...) output arrays, filled as
-        the chunks finish.
-        """
-        ctrl = np.asarray(ctrl, np.float64)
-        b, n = ctrl.shape[:2]
-        x_d, k, kv = (np.asarray(a, np.float64) for a in (sched.x_d, sched.k, sched.kappa_v))
-        out = {"x": np.empty((b, n + 1, 3)), "xd": np.empty((b, n + 1, 3)), "f_ext": np.empty((b, n, 3)),
-               "x_obj": np.empty((b, n, 3))}
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.nthread, thread_name_prefix="native-pushing")
-            for _ in range(self.nthread):
-                self._free.put(_Worker(self.model, self.state0))
-        tail = max(0, b - 2 * self.nthread)  # the last rollouts one by one: the threads finish together
-        cuts = list(range(0, tail, self.chunk)) + list(range(tail, b))
-        return Job(out, [self._pool.submit(self._observe_chunk, ctrl, x_d, k, kv, out, i, j)
-                         for i, j in zip(cuts, cuts[1:] + [b])])
-
-    def _observe_chunk(self, ctrl, x_d, k, kv, out: dict, i0: int, i1: int) -> None:
-        """Steps rollouts i0:i1 on an idle worker and writes their observations into `out`."""
-        w = self._free.get()
-        try:
-            states = w.rollout(self.model, ctrl[i0:i1], self.n_sub)
-            x, xd, f_ext = self.trajectories(states, x_d[i0:i1], k[i0:i1], kv[i0:i1])
-            out["x"][i0:i1], out["xd"][i0:i1], out["f_ext"][i0:i1] = x, xd, f_ext
-            out["x_obj"][i0:i1] = pushing.box_centres(self.model, states, self.n_sub)
-        finally:
-            self._free.put(w)
-
     def observations(self, states: np.ndarray, sens, sched) -> dict:
         """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
         x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
@@ -191,43 +143,3 @@ class NativePushing:
         dv = (v[:, 1:] - v[:, :-1]).reshape(b, n, self.n_sub, 3)
         f_ext = np.mean(self.mass * dv / self.h - force, axis=2)  # mean qfrc_constraint, (B, N, 3)
         return x[:, :: self.n_sub], v[:, :: self.n_sub], f_ext
-
-
-class Job:
-    """Rollouts running on `NativePushing`'s workers: `out` (filled as they finish) and `result()`."""
-
-    def __init__(self, out: dict, tasks: list):
-        self.out, self.tasks = out, tasks
-
-    def result(self) -> dict:
-        """Waits for every chunk and returns `out` (re-raises a worker's exception)."""
-        wait(self.tasks)
-        for t in self.tasks:
-            t.result()
-        return self.out
-
-
-class _Worker:
-    """One worker's MjData, single-thread `mujoco.rollout` and buffers (grown on demand)."""
-
-    def __init__(self, model: mujoco.MjModel, state0: np.ndarray):
-        self.data, self.state0, self.nv = mujoco.MjData(model), state0, model.nv
-        self.roller = mj_rollout.Rollout(nthread=0)  # steps on the calling thread
-        self.shape = (0, 0)  # (rollouts, physics steps) the buffers hold
-        self.ctrl = self.states = self.init = self.warm = None
-
-    def rollout(self, model: mujoco.MjModel, ctrl: np.ndarray, n_sub: int) -> np.ndarray:
-        """ctrl (c, N, nu) held over n_sub physics steps -> states (c, N n_sub, nstate) (a view of a buffer)."""
-        c, n, nu = ctrl.shape
-        ns = n * n_sub
-        if c > self.shape[0] or ns != self.shape[1]:
-            self.shape = (max(c, self.shape[0]), ns)
-            self.ctrl = np.empty((self.shape[0], ns, nu))
-            self.states = np.empty((self.shape[0], ns, self.state0.size))
-            self.init = np.broadcast_to(self.state0, (self.shape[0], self.state0.size)).copy()
-            self.warm = np.zeros((self.shape[0], self.nv))
-        per_step, states = self.ctrl[:c], self.states[:c]
-        per_step.reshape(c, n, n_sub, nu)[...] = ctrl[:, :, None, :]  # np.repeat(ctrl, n_sub, axis=1)
-        self.roller.rollout([model] * c, [self.data], self.init[:c], per_step, skip_checks=True, nstep=ns,
-                            initial_warmstart=self.warm[:c], state=states)
-        return states
