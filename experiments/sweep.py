@@ -298,10 +298,13 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                          "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
     from saphari_jax.engine import parallel
 
-    mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
-    resolved = cfg.push_config().resolved()  # the GPU preset, where it applies
-    if resolved.physics != cfg.push_config().physics:
-        cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": resolved.physics})
+    # devices start after the folder checks, except where a multi-process run must start them
+    # to know its devices; fake CPU devices (--cpu-devices) never take the GPU preset
+    mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id) if distributed else None
+    if not cpu_devices:
+        resolved = cfg.push_config().resolved()  # the GPU preset, where it applies
+        if resolved.physics != cfg.push_config().physics:
+            cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": resolved.physics})
     hcfg = cfg.hash_dict()
     n_tells = cfg.push_config().n_tells
     resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
@@ -317,6 +320,8 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             print_summary(summary, out)
             return 0
     t_start = time.perf_counter()
+    if mesh is None:
+        mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
     import jax
 
     check = None
