@@ -243,10 +243,11 @@ def _native_nominal(pcfg, basis, theta):
     import jax
     import jax.numpy as jnp
 
-    from saphari_jax import native
+    from saphari_jax.engine import native
+    from saphari_jax.engine.native import pushing as native_pushing
     from saphari_jax.cdmp import cdmp_policy
 
-    sim = native.NativePushing(pcfg, nthread=1)
+    sim = native_pushing.NativePushing(pcfg, nthread=1)
     dt = jnp.asarray(0.0).dtype
     sched = native._schedule_fn(cdmp_policy(basis), pcfg.n_steps, sim.controls, jnp.asarray(sim.x0, dt), dt)
     p1 = jax.tree.map(lambda a: a[None], theta)
@@ -313,13 +314,13 @@ def bench_loop(rec, pcfg, basis, theta, duration, note=""):
 
 def bench_rollout(rec, pcfg, basis, theta, batches, loop_rate, repeats):
     """(e) mujoco.rollout with the impedance law inside MuJoCo, 1 and all threads."""
-    from saphari_jax import native
+    from saphari_jax.engine.native import pushing as native_pushing
 
     _, s, _, _ = _native_nominal(pcfg, basis, theta)
     ctrl1 = np.asarray(s.ctrl, np.float64)
     ncpu = os.cpu_count() or 1
     for nthread in sorted({1, ncpu}):
-        sim = native.NativePushing(pcfg, nthread=nthread)
+        sim = native_pushing.NativePushing(pcfg, nthread=nthread)
         for b in batches:
             ctrl = np.broadcast_to(ctrl1, (b,) + ctrl1.shape).copy()
             sim.simulate(ctrl)  # warm the pool and buffers
@@ -334,7 +335,7 @@ def bench_native_full(rec, pcfg, basis, cost, theta, w, batches, loop_rate, repe
     """Native backend: JAX schedule -> mujoco.rollout (all threads) -> JAX costs."""
     import jax
 
-    from saphari_jax import native
+    from saphari_jax.engine import native
 
     f = native.native_batched_rollout(pcfg, basis, cost)
     for b in batches:

@@ -16,7 +16,7 @@ On `PushingConfig()` (scene "edge") and its `box_joint="upright"` form, float32
            the impedance law in NumPy, on this machine's CPU) of the same scene: (A) with the
            same solver settings, (B) with the default solver (4 / 8, elliptic) and (C) against
            the free box with the default solver.
-  warp     MuJoCo Warp (`mujoco_warp`) on the native model (`native.native_model`: the
+  warp     MuJoCo Warp (`mujoco_warp`) on the native model (`saphari_jax.engine.native.pushing.native_model`: the
            impedance law inside MuJoCo actuators, so the controls are an open-loop schedule
            replayed per control step through one CUDA graph), same timestep and solver
            settings: env-steps/s per batch, and the same 10 s accuracy check against MuJoCo C
@@ -276,7 +276,7 @@ def _schedule(basis, theta, m, pcfg):
 
 
 def _native_ctrl(x_d, k, kv, x0, g):
-    """(N, 12) controls of `native.native_model` per control step (float64)."""
+    """(N, 12) controls of `saphari_jax.engine.native.pushing.native_model` per control step (float64)."""
     from saphari_jax.envs._stiffness import stiffness_controls
 
     rows = []
@@ -316,9 +316,9 @@ def c_native(pcfg, basis, theta):
     """MuJoCo C float64 on the native model (actuators), controls held per control step."""
     import mujoco
 
-    from saphari_jax import native
+    from saphari_jax.engine.native import pushing as native_pushing
 
-    m = native.native_model(pcfg)
+    m = native_pushing.native_model(pcfg)
     d = mujoco.MjData(m)
     ctrl = _native_ctrl(*_schedule(basis, theta, m, pcfg))
     for i in range(pcfg.n_steps):
@@ -684,7 +684,7 @@ def run_warp(rec, args, variants, batches, budget, refs, setups, on_gpu):
     except Exception as e:  # noqa: BLE001
         rec.add(kind="error", where="warp import", error=f"{type(e).__name__}: {e}")
         return
-    from saphari_jax import native
+    from saphari_jax.engine.native import pushing as native_pushing
 
     wp.config.quiet = True
     wp.init()
@@ -746,7 +746,7 @@ def run_warp(rec, args, variants, batches, budget, refs, setups, on_gpu):
             if budget.ok(rec, f"Warp accuracy {v}", 30):
                 try:
                     p = _pcfg(cfg10, v)
-                    mjm = native.native_model(p)
+                    mjm = native_pushing.native_model(p)
                     sched = _native_ctrl(*_schedule(basis10, theta10, mjm, p))
                     mw, dw, reset, run, first = simulator(mjm, sched, 1, p.n_substeps)
                     reset()
@@ -765,7 +765,7 @@ def run_warp(rec, args, variants, batches, budget, refs, setups, on_gpu):
                             trace=traceback.format_exc()[-3000:])
             # throughput per batch
             p = _pcfg(cfg, v)
-            mjm = native.native_model(p)
+            mjm = native_pushing.native_model(p)
             sched = _native_ctrl(*_schedule(basis, theta, mjm, p))
             for b in batches:
                 if not budget.ok(rec, f"Warp step {v} {b}", 20):

@@ -35,7 +35,8 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
 
     from benchmarks.bench import VARIANTS, _batch_params, _nominal, _push_cfg
-    from saphari_jax import native
+    from saphari_jax.engine import native
+    from saphari_jax.engine.native import pushing as native_pushing
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
 
@@ -46,7 +47,7 @@ def main(argv=None):
     for variant in ["default"] + [v for v in a.variants if v != "default"]:
         for joint in (("free", "upright") if variant == "default" else ("upright",)):
             pcfg = dataclasses.replace(cfg.physics_config(), **{**VARIANTS[variant], "box_joint": joint})
-            sim = native.NativePushing(pcfg)
+            sim = native_pushing.NativePushing(pcfg)
             sched = jax.jit(jax.vmap(native._schedule_fn(cdmp_policy(basis), pcfg.n_steps, sim.controls,
                                                          jnp.asarray(sim.x0), jnp.float64)))
             for xi in a.xi:

@@ -5,7 +5,7 @@
 
 `run` writes DIR/{push,sweep,toy,modulation} with the `saphari-jax` command of the checkout
 it runs from. `compare` reads the CSV tables byte for byte and the JSON files without their
-timing fields (`TIMING`) and without the echo of the config (`CONFIG`: a new config field
+timing fields (`TIMING`), the package versions (`SOFTWARE`) and the echo of the config (`CONFIG`: a new config field
 with its default changes the echo, not the behaviour), and prints the config keys that
 differ for information.
 """
@@ -28,6 +28,7 @@ TABLES = {"push": ["updates.csv", "traces.csv", "metrics.json"], "sweep": ["resu
           "toy": ["metrics.json"], "modulation": ["metrics.json"]}
 TIMING = ("timing_s", "timing", "wall_s_including_compile")
 CONFIG = ("config", "sweep")
+SOFTWARE = ("software",)  # the package versions a run records
 
 
 def run(folder: str) -> int:
@@ -41,7 +42,7 @@ def run(folder: str) -> int:
     return 0
 
 
-def _strip(d, drop=TIMING + CONFIG):
+def _strip(d, drop=TIMING + CONFIG + SOFTWARE):
     if isinstance(d, dict):
         return {k: _strip(v, drop) for k, v in d.items() if k not in drop}
     if isinstance(d, list):

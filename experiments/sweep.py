@@ -438,6 +438,7 @@ def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True, phys
         "settings": sorted(table, key=lambda t: t["cost_mean"]),
         "devices": devices,
         **({"physics_check": physics_check} if physics_check is not None else {}),
+        "software": report.software(),
         "timing_s": timing,
     }
     with open(os.path.join(out, "summary.json"), "w") as f:

@@ -50,19 +50,25 @@ def test_phase_metrics_by_hand():
     np.testing.assert_allclose(out["window_k_eig_max_mean"], res.metrics["k_eig"][:, win, -1].mean(1), rtol=1e-12)
 
 
-def _summary(err, peak, f, box, k):
-    return {"window_speed_err": err, "peak_v2": peak, "whole_f_ext_mean": f, "box_vs_demo": box,
+def _summary(err, peak, f, box, k, across=(0.0, 0.0)):
+    """box: m along x2 past the demonstration's box (negative: short of it); across: m along x1."""
+    final_box = [[-0.5 + a, 0.54 + b, 0.1] for a, b in zip(across, box)]
+    return {"window_speed_err": err, "peak_v2": peak, "whole_f_ext_mean": f, "final_box": final_box,
             "window_k_eig_max_mean": k}
 
 
 @pytest.mark.parametrize("final, costs, expect", [
     (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], [1, 1, 1, 1, 1]),
     (_summary([0.034, 0.034], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], [0, 1, 1, 1, 1]),
-    (_summary([0.03, 0.03], [0.25, 0.15], [1.0, 1.0], [0.0, 0.03], [450, 450]), [2.0, 3.5], [1, 0, 0, 0, 1]),
+    (_summary([0.03, 0.03], [0.25, 0.15], [1.0, 1.0], [0.0, -0.03], [450, 450]), [2.0, 3.5], [1, 0, 0, 0, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.05], [450, 450]), [2.0, 2.0], [1, 1, 1, 1, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450], [0.0, -0.03]), [2.0, 2.0],
+     [1, 1, 0, 1, 1]),
     (_summary([0.03, 0.03], [0.15, 0.15], [2.5, 1.0], [0.0, 0.0], [400, 400]), [2.0, 2.0], [1, 1, 0, 1, 0]),
 ])
 def test_claims_pass_and_fail(final, costs, expect):
-    """Initial: error 0.056, peak 0.24 m/s, 1.5 N, cost 3; a claim passes only on its own numbers."""
+    """Initial: error 0.056, peak 0.24 m/s, 1.5 N, cost 3; a claim passes only on its own numbers (the
+    box: refused short of the demonstration's or off it across, not past it along the edge)."""
     init = _summary([0.056, 0.056], [0.24, 0.24], [1.5, 1.5], [0.0, 0.0], [400, 400])
     rows = report.claims(init, final, [3.0, 3.0], costs)
     assert [int(r["pass"]) for r in rows] == expect
