@@ -177,6 +177,10 @@ class PushConfig:
                                    physics={k: v for k, v in self.physics.items() if k not in GPU_PRESET})
 
 
+# the fields a sweep may vary (declared with SWEEP): CPI2Hyper and PushingWeights values (arrays), noise_model
+SWEEPABLE = tuple(k for k, s in config.settings(PushConfig).items() if s.sweep)
+
+
 def resolve_backend(backend: str) -> str:
     """"auto" -> "native" (MuJoCo C across the CPU's threads) when JAX's default device is a CPU,
     else "mjx" (GPU, TPU); other names unchanged."""

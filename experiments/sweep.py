@@ -23,34 +23,30 @@ or `"settings": [{"xi_x": 0.005, "p_factor": 0.01}, {"xi_x": 0.02}]` instead of 
 (`--xi-x 0.005 0.01 ...`) replace the file's axes of the same name; `--zip` pairs the
 axes element-wise instead of crossing them.
 
-Outputs in `--out`: results.csv (one row per learner and update, plus a `final` row per
-learner for the final policy), learning_curves.png, final_cost.png, summary.json,
-config.json and the checkpoint.
+Outputs in `--out` (`experiments.sweep_report`): results.csv (one row per learner and
+update, plus a `final` row per learner for the final policy), learning_curves.png,
+final_cost.png, summary.json, config.json and the checkpoint.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import itertools
 import json
-import math
 import os
 import sys
 import time
 
 import numpy as np
 
-from experiments import inputs, push, report
-from saphari_jax import config
+from experiments import inputs, push
+from experiments.sweep_report import print_summary, write_outputs
 
-# the PushConfig fields a sweep may vary: CPI2Hyper and PushingWeights values (arrays) and noise_model
-SWEEPABLE = tuple(k for k, s in config.settings(push.PushConfig).items() if s.sweep)
+SWEEPABLE = push.SWEEPABLE
 TOP_KEYS = ("base", "grid", "settings", "seeds")
 # what a sweep writes into its folder
 OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", inputs.CKPT)
-BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -352,195 +348,3 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         summary = write_outputs(out, cfg, rows, timing, devices, plots, physics_check=check)
         print_summary(summary, out)
     return 0
-
-
-def _ci95(x: np.ndarray) -> float:
-    return float(report.ci95(np.asarray(x, float)))
-
-
-def noise_axis(settings: list[dict]) -> str:
-    """The swept key plotted as the noise level: xi_x if it varies, else the first numeric one."""
-    varying = [k for k in SWEEPABLE if len({json.dumps(s.get(k)) for s in settings}) > 1]
-    for k in ("xi_x",) + tuple(k for k in varying if k != "noise_model"):
-        if k in varying:
-            return k
-    return "xi_x"
-
-
-def _window_err(row: dict) -> float:
-    """m/s, a row's mean |v - v_target| over eq. (24)'s window (its time means over in_window)."""
-    w = row.get("in_window", 0.0)
-    return float(row["window_speed_err"] / w) if w and "window_speed_err" in row else float("nan")
-
-
-def _setting_table(cfg: SweepConfig, rows: list[dict]) -> list[dict]:
-    final = [r for r in rows if r["phase"] == "final"]
-    first = {r["learner"]: r for r in rows if r["tell"] == 1}
-    out = []
-    for j, s in enumerate(cfg.setting_list()):
-        fr = sorted((r for r in final if r["setting"] == j), key=lambda r: r["seed"])
-        c = np.asarray([r["cost"] for r in fr], float)
-        c0 = np.asarray([first[r["learner"]]["cost"] for r in fr], float)
-        bad = ~np.isfinite(c)
-        cf = np.where(bad, np.inf, c)
-        vals = {k: fr[0][k] for k in SWEEPABLE}
-        out.append({
-            "setting": j, "values": vals, "swept": s, "seeds": [r["seed"] for r in fr],
-            "final_cost": c.tolist(), "cost_mean": float(np.mean(cf)),
-            "cost_std": float(np.std(cf, ddof=1)) if len(c) > 1 else 0.0,
-            "cost_ci95": _ci95(cf), "cost_min": float(np.min(cf)), "cost_max": float(np.max(cf)),
-            "cost_cv": float(np.std(cf) / np.mean(cf)) if np.all(np.isfinite(cf)) else float("inf"),
-            "improvement_mean": float(np.mean(c0 / cf)),
-            "vel_err_mean": float(np.mean([r["vel_err"] for r in fr])),
-            # m/s, eq. (24) window: mean |v - v_target| over the planned movement, initial and final
-            "window_speed_err_initial": float(np.mean([_window_err(first[r["learner"]]) for r in fr])),
-            "window_speed_err_mean": float(np.mean([_window_err(r) for r in fr])),
-            "f_ext_mean": float(np.mean([r["f_ext"] for r in fr])),
-            # m, where the final policies leave the box (the paper's cost never mentions it)
-            "box_dist_mean": float(np.mean([r.get("final_box_dist", np.nan) for r in fr])),
-            "box_dist_max": float(np.max([r.get("final_box_dist", np.nan) for r in fr])),
-            "n_box_short": int(sum(r.get("final_box_dist", 0.0) > BOX_SHORT for r in fr)),
-            "k_eig_mean": [float(np.mean([r[f"k_eig_{i}"] for r in fr])) for i in range(3)],
-            "n_nonfinite": int(np.sum(bad)),
-            "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),
-        })
-    return out
-
-
-def write_outputs(out, cfg: SweepConfig, rows, timing, devices, plots=True, physics_check=None) -> dict:
-    fields = list(rows[0].keys())
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-    with open(os.path.join(out, "results.csv"), "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=fields)
-        wr.writeheader()
-        wr.writerows(rows)
-    with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump({"sweep": cfg.to_dict(), "effective_base": cfg.push_config().to_dict()}, f, indent=1)
-    table = _setting_table(cfg, rows)
-    best = min(table, key=lambda t: t["cost_mean"])
-    robust = min(table, key=lambda t: t["cost_max"])
-    rank_by_seed = []
-    for i, seed in enumerate(best["seeds"]):
-        order = sorted(table, key=lambda t: t["final_cost"][i] if np.isfinite(t["final_cost"][i]) else np.inf)
-        rank_by_seed.append(1 + [t["setting"] for t in order].index(best["setting"]))
-    summary = {
-        "best": best,
-        "best_robustness": {
-            "cost_std_over_seeds": best["cost_std"], "cost_ci95": best["cost_ci95"],
-            "cost_cv": best["cost_cv"], "worst_seed_cost": best["cost_max"],
-            "rank_per_seed": rank_by_seed,  # rank of the best setting among all settings, per seed
-        },
-        "most_robust_worst_case": {"setting": robust["setting"], "swept": robust["swept"],
-                                   "worst_seed_cost": robust["cost_max"], "cost_mean": robust["cost_mean"]},
-        "n_settings": len(table), "n_seeds": len(cfg.seed_list()), "n_learners": len(table) * len(cfg.seed_list()),
-        "noise_axis": noise_axis(cfg.setting_list()),
-        "settings": sorted(table, key=lambda t: t["cost_mean"]),
-        "devices": devices,
-        **({"physics_check": physics_check} if physics_check is not None else {}),
-        "software": report.software(),
-        "timing_s": timing,
-    }
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1, default=float)
-    if plots:
-        plot(out, cfg, rows, table, summary["noise_axis"])
-    return summary
-
-
-def _others_label(vals: dict, varying: list[str], skip: str) -> str:
-    return ", ".join(f"{k}={vals[k]}" for k in varying if k != skip) or "mean over seeds"
-
-
-def _log_worthy(values) -> bool:
-    """A log axis only where the positive values span a decade or more."""
-    v = np.asarray([x for x in values if np.isfinite(x)], float)
-    return v.size > 0 and v.min() > 0 and v.max() / v.min() >= 10
-
-
-def plot(out, cfg: SweepConfig, rows, table, axis: str) -> None:
-    from matplotlib.figure import Figure
-
-    varying = [k for k in SWEEPABLE if len({json.dumps(t["values"][k]) for t in table}) > 1]
-    levels = sorted({t["values"][axis] for t in table})
-    n_tells = max(r["tell"] for r in rows)
-    by_setting: dict[int, np.ndarray] = {}
-    rolls = np.zeros(n_tells)
-    seeds = list(cfg.seed_list())
-    n = len(seeds)
-    for t in table:
-        by_setting[t["setting"]] = np.full((n, n_tells), np.nan)
-    for r in rows:
-        by_setting[r["setting"]][seeds.index(r["seed"]), r["tell"] - 1] = r["cost"]
-        rolls[r["tell"] - 1] = r["rollouts"]
-    log_cost = _log_worthy([r["cost"] for r in rows])
-    others = sorted({_others_label(t["values"], varying, axis) for t in table})
-    colour = {o: f"C{i % 10}" for i, o in enumerate(others)}
-    seeds_txt = "1 random seed (no band)" if n == 1 else f"mean, band: min-max over {n} random seeds"
-
-    ncol = min(len(levels), 3)
-    nrow = math.ceil(len(levels) / ncol)
-    fig = Figure(figsize=(4.2 * ncol, 3.3 * nrow))
-    axes = fig.subplots(nrow, ncol, squeeze=False, sharey=True)
-    for ax, lev in zip(axes.ravel(), levels):
-        for t in table:
-            if t["values"][axis] != lev:
-                continue
-            c = by_setting[t["setting"]]
-            o = _others_label(t["values"], varying, axis)
-            ax.plot(rolls, np.nanmean(c, axis=0), "-", color=colour[o], lw=1.5, label=o)
-            if n > 1:
-                ax.fill_between(rolls, np.nanmin(c, axis=0), np.nanmax(c, axis=0), color=colour[o], alpha=0.2)
-        ax.set(title=f"{axis} = {lev}", xlabel="rollouts")
-        if log_cost:
-            ax.set_yscale("log")
-    for ax in axes.ravel()[len(levels):]:
-        ax.set_visible(False)
-    axes[0, 0].set_ylabel("cost S(τ₀) of the noise-free policy")
-    axes[0, 0].legend(fontsize=7, title=seeds_txt, title_fontsize=7)
-    fig.suptitle("C-PI² sweep on pushing: learning curves")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "learning_curves.png"), dpi=110)
-
-    fig = Figure(figsize=(6, 4))
-    ax = fig.subplots()
-    for o in others:
-        ts = sorted((t for t in table if _others_label(t["values"], varying, axis) == o),
-                    key=lambda t: t["values"][axis])
-        x = np.asarray([t["values"][axis] for t in ts], float)
-        m = np.asarray([t["cost_mean"] for t in ts])
-        ax.plot(x, m, "o-", color=colour[o], label=o)
-        if n > 1:
-            ci = np.asarray([t["cost_ci95"] for t in ts])
-            ax.fill_between(x, m - ci, m + ci, color=colour[o], alpha=0.2)
-        for t in ts:
-            ax.scatter([t["values"][axis]] * len(t["final_cost"]), t["final_cost"], s=8,
-                       color=colour[o], alpha=0.5)
-    if _log_worthy([t["values"][axis] for t in table]):
-        ax.set_xscale("log")
-    if _log_worthy([c for t in table for c in t["final_cost"]]):
-        ax.set_yscale("log")
-    unit = {"xi_x": " [m]", "h_lambda": "", "decay": "", "p_factor": ""}.get(axis, "")
-    what = "1 random seed, no CI" if n == 1 else f"mean ± 95 % CI over {n} random seeds"
-    ax.set(xlabel=axis + unit, ylabel="final cost S(τ₀) (noise-free policy)", title=f"final cost: {what}")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "final_cost.png"), dpi=110)
-
-
-def print_summary(summary: dict, out: str) -> None:
-    b, rob = summary["best"], summary["best_robustness"]
-    t = summary["timing_s"]
-    n = summary["n_seeds"]
-    spread = (f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over random seeds, "
-              f"worst random seed {rob['worst_seed_cost']:.4g}, rank per random seed {rob['rank_per_seed']}"
-              if n > 1 else "(1 random seed: no spread)")
-    print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "
-          f"{n} random seed{'s' if n != 1 else ''}) on {summary['devices']['n_devices']} "
-          f"{summary['devices']['backend']} device(s), {t['total_s']:.0f} s total")
-    print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} {spread}, "
-          f"improvement {b['improvement_mean']:.2f}x; window |v - v_target| {b['window_speed_err_initial']:.4f} -> "
-          f"{b['window_speed_err_mean']:.4f} m/s; the box ends {b['box_dist_mean']:.3f} m from its goal on average, "
-          f"{b['n_box_short']} learner(s) more than {BOX_SHORT} m short")
-    r = summary["most_robust_worst_case"]
-    print(f"lowest worst-random-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")
