@@ -191,29 +191,21 @@ def resolve_backend(backend: str) -> str:
     return "native" if jax.default_backend() == "cpu" else "mjx"
 
 
-# physics fields with a flag of their own on push and sweep (the rest: --config / physics)
-PHYSICS_FLAGS = {
-    "scene": dict(choices=["edge", "cube"], help="edge (default: a box guided along a fenced table edge) or cube "
-                  "(the open-table 2 kg cube, for comparison); README, 'The pushing scene'"),
-    "box_joint": dict(choices=["free", "upright"], help="the pusher's box: free (default) or upright (no tipping, "
-                      "one foot contact: faster physics; README, 'Upright box')"),
-    "precision": dict(choices=["float32", "float64"], help="MJX precision (default float64; the native backend "
-                      "is always float64)"),
-    "duration": dict(type=float, metavar="S", help="s, rollout length (default 10)"),
-}
-
-
 def add_config_flags(p: argparse.ArgumentParser, axes: bool = False) -> None:
-    """The flags of every PushConfig field and of `PHYSICS_FLAGS`; shared by push and sweep."""
+    """The flags of every PushConfig field and of the physics fields declared with a flag
+    (`PushingConfig`'s scene, duration, precision, box_joint); shared by push and sweep."""
+    from saphari_jax.envs.pushing_config import PushingConfig
+
     config.add_flags(p, PushConfig, axes=axes)
-    for name, kw in PHYSICS_FLAGS.items():
-        p.add_argument(config.flag_name(name), dest=f"physics_{name}", **kw)
+    config.add_flags(p, PushingConfig, dest_prefix="physics_")
 
 
 def flag_values(args) -> dict:
     """PushConfig overrides the flags give: fields by name, physics fields under "physics"."""
+    from saphari_jax.envs.pushing_config import PushingConfig
+
     d = config.given(args, PushConfig)
-    physics = {k: getattr(args, f"physics_{k}") for k in PHYSICS_FLAGS if getattr(args, f"physics_{k}", None) is not None}
+    physics = config.given(args, PushingConfig, dest_prefix="physics_")
     if physics:
         d["physics"] = physics
     return d

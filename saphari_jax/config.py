@@ -36,6 +36,7 @@ class Setting:
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
+    hi_open: bool = False
     choices: tuple = ()
     sweep: bool = False
     flag: bool = True  # has a command-line flag
@@ -62,7 +63,8 @@ class Setting:
             return f"{what} in [{lo}, {hi}]"
         if self.kind == "reals":
             return f"{self.size} finite numbers{unit}" + (" or none" if self.optional else "")
-        return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}]{unit}"
+        none = " or none" if self.optional else ""
+        return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}{unit}{none}"
 
     def ok(self, v) -> bool:
         if v is None and self.optional:
@@ -86,7 +88,7 @@ class Setting:
         if not typed(v):
             return False
         above = self.lo is None or (v > self.lo if self.lo_open else v >= self.lo)
-        return above and (self.hi is None or v <= self.hi)
+        return above and (self.hi is None or (v < self.hi if self.hi_open else v <= self.hi))
 
 
 def setting(default: Any, help: str, **kw) -> Any:
@@ -170,10 +172,11 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
 
 
-def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=()) -> None:
+def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(), dest_prefix: str = "") -> None:
     """One flag per declared field of `cls` (``--xi-x`` for ``xi_x``), default None (not given).
 
     With `axes`, fields whose `Setting.sweep` is set take one or more values (a sweep axis).
+    `dest_prefix` keeps the flags of a nested config apart in the namespace (`given`).
     """
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
     for name, s in settings(cls).items():
@@ -185,16 +188,16 @@ def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=())
         default = defaults[name]
         shown = list(default) if isinstance(default, tuple) else default
         extra = "; one or more values, a sweep axis" if axes and s.sweep else ""
-        parser.add_argument(flag_name(name), *s.aliases, dest=name, type=typ, nargs=nargs,
+        parser.add_argument(flag_name(name), *s.aliases, dest=dest_prefix + name, type=typ, nargs=nargs,
                             choices=list(s.choices) or None, metavar=None if s.choices else "V",
                             help=f"{s.help} (default {shown}; allowed: {s.allowed()}{extra})")
 
 
-def given(args: argparse.Namespace, cls) -> dict:
+def given(args: argparse.Namespace, cls, dest_prefix: str = "") -> dict:
     """The fields of `cls` that flags set (those left None were not given)."""
     out = {}
     for name in settings(cls):
-        v = getattr(args, name, None)
+        v = getattr(args, dest_prefix + name, None)
         if v is not None:
             out[name] = tuple(v) if isinstance(v, list) and settings(cls)[name].kind in ("ints", "reals") else v
     return out

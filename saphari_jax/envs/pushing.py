@@ -31,69 +31,10 @@ import numpy as np
 from saphari_jax._mjx import mjx
 
 from saphari_jax.envs import scene as scenes
-from saphari_jax.envs._validate import FieldChecker
+from saphari_jax.envs.pushing_config import X_GOAL, X_START, PushingConfig  # noqa: F401 (public names here too)
 from saphari_jax.types import Action, Env, Obs
 
-X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
-X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
 ASSET = "pushing.xml"
-
-_SOLVERS, _CONES = scenes.SOLVERS, scenes.CONES
-_PRECISIONS = ("float32", "float64")
-_BOX_JOINTS = ("free", "upright")
-
-
-@dataclasses.dataclass(frozen=True)
-class PushingConfig(scenes.SceneFields):
-    """Scene, rates and solver of the pushing task (`envs.scene` for the named scenes)."""
-
-    scene: str = "edge"  # "edge" (box along a fenced table edge, default) or "cube" (envs.scene)
-    box_mass: float | None = None  # kg, (0, 50]; None: the scene's (edge 0.5, cube 2.0)
-    box_friction: float | None = None  # box-table, pusher-box, box-fence, (0, 2]; None: the scene's
-    pusher_mass: float = 1.0  # kg, (0, 50]; apparent end-effector mass
-    kappa_v: float = 40.0  # N s/m, [0, 1000]; default damping for policies (not used by step)
-    dt: float = 0.01  # s, control period (100 Hz), (0, 0.1]
-    n_substeps: int = 5  # physics steps per control step (5 -> 2 ms, 500 Hz), [1, 100]
-    duration: float = 10.0  # s, rollout length; n_steps = round(duration / dt), (0, 100]
-    solver: str = "newton"  # "newton" or "cg"
-    iterations: int = 4  # constraint solver iterations, [1, 100]
-    ls_iterations: int = 8  # line-search iterations, [1, 100]
-    tolerance: float = 1e-6  # solver early-exit tolerance, [0, 1)
-    cone: str = "elliptic"  # "elliptic" or "pyramidal" friction cone
-    precision: str = "float64"  # "float32" or "float64" (the caller must enable x64)
-    bound: float = 5.0  # m, |x| beyond this counts as diverged, (0, 100]
-    box_joint: str = "free"  # "free" (6-dof box on the table) or "upright" (no tipping, see `mj_model`)
-
-    @property
-    def n_steps(self) -> int:
-        return int(round(self.duration / self.dt))
-
-    @property
-    def timestep(self) -> float:
-        return self.dt / self.n_substeps  # s, physics step
-
-    def validate(self) -> "PushingConfig":
-        """Raises ValueError naming the first field out of its allowed range."""
-        c = FieldChecker(self, "PushingConfig")
-        check, num, integer = c.check, c.num, c.integer
-
-        self.check_scene(c)
-        num("pusher_mass", 0, 50)
-        num("kappa_v", 0, 1000, lo_open=False)
-        num("dt", 0, 0.1)
-        integer("n_substeps", 1, 100)
-        num("duration", 0, 100)
-        check("duration", self.n_steps >= 1, "at least one control period dt")
-        check("solver", self.solver in _SOLVERS, sorted(_SOLVERS))
-        integer("iterations", 1, 100)
-        integer("ls_iterations", 1, 100)
-        v = self.tolerance
-        check("tolerance", isinstance(v, (int, float)) and 0 <= v < 1, "[0, 1)")
-        check("cone", self.cone in _CONES, sorted(_CONES))
-        check("precision", self.precision in _PRECISIONS, list(_PRECISIONS))
-        num("bound", 0, 100)
-        check("box_joint", self.box_joint in _BOX_JOINTS, list(_BOX_JOINTS))
-        return self
 
 
 class PushState(NamedTuple):

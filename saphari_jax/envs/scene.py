@@ -33,6 +33,9 @@ import functools
 import mujoco
 import numpy as np
 
+from saphari_jax import config
+from saphari_jax.config import setting
+
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
@@ -55,6 +58,7 @@ SCENES = {
 }
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+PRECISIONS = ("float32", "float64")
 FENCE_GAP = 0.01  # m, clearance between the box's fences and its sides
 # m, clearance between the pusher's fences and its sides: the box fills its channel, and the
 # 3 cm left beside it are narrower than the pusher's 4 cm spheres, so the pusher cannot pass
@@ -160,8 +164,49 @@ def channel_direction(x_start, x_goal) -> np.ndarray:
     return u / np.linalg.norm(u)
 
 
+@dataclasses.dataclass(frozen=True)
 class SceneFields:
-    """Mixin for env configs with fields `scene`, `box_mass`, `box_friction` and `timestep`."""
+    """The fields every env config of the pushing scene shares (`PushingConfig`, `ArmConfig`):
+    scene, box, rates and solver, each declared once with its unit and range (`saphari_jax.config`)."""
+
+    scene: str = setting("edge", "edge (a box guided along a fenced table edge) or cube (the open-table "
+                         "2 kg cube, for comparison); README, 'The pushing scene'", choices=tuple(SCENES))
+    box_mass: float | None = setting(None, "box mass; none: the scene's (edge 0.5, cube 2.0)", unit="kg", lo=0,
+                                     hi=50, lo_open=True, optional=True, flag=False)
+    box_friction: float | None = setting(None, "sliding friction of box-table, pusher-box and box-fence; none: "
+                                         "the scene's", lo=0, hi=2, lo_open=True, optional=True, flag=False)
+    kappa_v: float = setting(40.0, "default damping for policies (not used by step)", unit="N s/m", lo=0, hi=1000,
+                             flag=False)
+    dt: float = setting(0.01, "control period (100 Hz)", unit="s", lo=0, hi=0.1, lo_open=True, flag=False)
+    n_substeps: int = setting(5, "physics steps per control step (5 -> 2 ms, 500 Hz)", kind="int", lo=1, hi=100,
+                              flag=False)
+    duration: float = setting(10.0, "rollout length; n_steps = round(duration / dt)", unit="s", lo=0, hi=100,
+                              lo_open=True)
+    solver: str = setting("newton", "constraint solver", choices=tuple(SOLVERS), flag=False)
+    iterations: int = setting(4, "constraint solver iterations", kind="int", lo=1, hi=100, flag=False)
+    ls_iterations: int = setting(8, "line-search iterations", kind="int", lo=1, hi=100, flag=False)
+    tolerance: float = setting(1e-6, "solver early-exit tolerance", lo=0, hi=1, hi_open=True, flag=False)
+    cone: str = setting("elliptic", "friction cone", choices=tuple(CONES), flag=False)
+    precision: str = setting("float64", "MJX precision (the caller must enable x64 for float64; the native "
+                             "backend is always float64)", choices=PRECISIONS)
+    bound: float = setting(5.0, "|x| beyond this counts as diverged", unit="m", lo=0, hi=100, lo_open=True,
+                           flag=False)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def timestep(self) -> float:
+        return self.dt / self.n_substeps  # s, physics step
+
+    def validate(self):
+        """Raises `config.InputError` (a ValueError) naming the first field out of its allowed range."""
+        prefix = f"{type(self).__name__}."
+        config.check(self, prefix)
+        if self.n_steps < 1:
+            config.refuse("duration", self.duration, "at least one control period dt", prefix)
+        return self
 
     @property
     def scene_spec(self) -> Scene:
@@ -182,11 +227,3 @@ class SceneFields:
     def box_ahead(self) -> float:
         """m, box centre ahead of the pusher point (x2) when touching."""
         return box_ahead(self.scene_spec)
-
-    def check_scene(self, c) -> None:
-        """Range checks of the scene fields through a `_validate.FieldChecker` c."""
-        c.check("scene", self.scene in SCENES, sorted(SCENES))
-        if self.box_mass is not None:
-            c.num("box_mass", 0, 50)
-        if self.box_friction is not None:
-            c.num("box_friction", 0, 2)

@@ -1,0 +1,26 @@
+"""`PushingConfig`, the pushing env's config, and the paper's start and goal (no MJX import:
+the command line builds its physics flags from these declarations)."""
+
+import dataclasses
+
+import numpy as np
+
+from saphari_jax.config import setting
+from saphari_jax.envs import scene as scenes
+
+X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
+X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
+
+_BOX_JOINTS = ("free", "upright")
+
+
+@dataclasses.dataclass(frozen=True)
+class PushingConfig(scenes.SceneFields):
+    """Scene, rates and solver of the pushing task (`envs.scene.SceneFields`), the pusher's mass and
+    the box's joint."""
+
+    pusher_mass: float = setting(1.0, "apparent end-effector mass", unit="kg", lo=0, hi=50, lo_open=True,
+                                 flag=False)
+    box_joint: str = setting("free", "the pusher's box: free (a 6-dof box on the table) or upright (no tipping, "
+                             "one foot contact: faster physics; README, 'Upright box'; see `mj_model`)",
+                             choices=_BOX_JOINTS)
