@@ -1,8 +1,12 @@
 """Bad inputs through the real command line: refused before any compile, in one line, exit 2.
 
-Every case runs `python -m saphari_jax.cli ...` in a subprocess and checks: exit code 2,
-exactly one non-empty line on stderr that names the problem, no traceback, and nothing
-in the case's folder (the config file, a pre-existing --out) created, changed or removed.
+Every case runs the `saphari-jax` command line and checks: exit code 2, exactly one
+non-empty line on stderr that names the problem, no traceback, and nothing in the case's
+folder (the config file, a pre-existing --out) created, changed or removed. The cases in
+`FRESH` (one per command and per kind of refusal) each run `python -m saphari_jax.cli` in
+a process of their own, so what a fresh start prints is checked too; the others run one
+after another in one process (`tests/cli_driver.py`), which saves a Python start and a JAX
+import per case.
 The checkpoint cases start from a copy of one finished tiny run on the native backend
 (the module fixture, about 10 s); every other case stops before anything is built.
 """
@@ -230,10 +234,26 @@ CASES = [
 ]
 
 
+# cases run in a fresh process each: every command, argparse's refusals, a config file, a checkpoint
+FRESH = ("rollouts-zero", "unknown-flag", "invalid-json", "flipped-byte", "sweep-empty-grid", "sweep-cpu-devices",
+         "toy-updates", "modulation-dt")
+
+
+def _driver(jobs: dict, cache: Path, folder: Path) -> dict:
+    """name -> CompletedProcess-like results of `tests/cli_driver.py` running `jobs` in one process."""
+    jobs_path, results_path = folder / "jobs.json", folder / "results.json"
+    jobs_path.write_text(json.dumps({k: [str(a) for a in v] for k, v in jobs.items()}))
+    r = subprocess.run([sys.executable, str(ROOT / "tests" / "cli_driver.py"), str(jobs_path), str(results_path)],
+                       capture_output=True, text=True, timeout=900, env=_env(cache), cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return {k: subprocess.CompletedProcess(jobs[k], v["returncode"], v["stdout"], v["stderr"])
+            for k, v in json.loads(results_path.read_text()).items()}
+
+
 @pytest.fixture(scope="module")
 def outcomes(finished, tmp_path_factory):
-    """case id -> (CompletedProcess, snapshot before, work folder); the cases run 4 at a time
-    (each is a Python start and an import, refused before anything compiles)."""
+    """case id -> (CompletedProcess, snapshot before, work folder); the `FRESH` cases run 4 at a
+    time beside the one process running all the others (all refused before anything compiles)."""
     from concurrent.futures import ThreadPoolExecutor
 
     done, tiny, cache = finished
@@ -249,9 +269,16 @@ def outcomes(finished, tmp_path_factory):
         fill = {"{out}": str(out), "{cfg}": str(cfg), "{tiny}": str(tiny)}
         argv = [fill.get(a, a).replace("{out}", str(out)) for a in case.argv]
         jobs[case.id] = (argv, _snapshot(work), work)
+    shared = {k: argv for k, (argv, _, _) in jobs.items() if k not in FRESH}
     with ThreadPoolExecutor(max_workers=4) as pool:
-        futures = {k: pool.submit(_cli, argv, cache) for k, (argv, _, _) in jobs.items()}
-        return {k: (futures[k].result(), before, work) for k, (_, before, work) in jobs.items()}
+        in_one = pool.submit(_driver, shared, cache, tmp_path_factory.mktemp("driver"))
+        futures = {k: pool.submit(_cli, jobs[k][0], cache) for k in FRESH}
+        done_all = {**{k: f.result() for k, f in futures.items()}, **in_one.result()}
+    return {k: (done_all[k], before, work) for k, (_, before, work) in jobs.items()}
+
+
+def test_fresh_cases_exist():
+    assert set(FRESH) <= {c.id for c in CASES}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
