@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments import report
+
 VARIANTS = {  # solver presets (PushingConfig overrides) measured side by side
     "default": {},
     "fast": {"iterations": 2, "ls_iterations": 4},
@@ -182,19 +184,6 @@ def markdown(data: dict) -> str:
                 "pusher_x2_m")) + " |")
         lines.append("")
     return "\n".join(lines)
-
-
-def _versions():
-    import jax
-    import mujoco
-
-    try:
-        from importlib.metadata import version
-        mjx_v = version("mujoco-mjx")
-    except Exception:
-        mjx_v = "?"
-    return {"python": platform.python_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "mujoco-mjx": mjx_v, "numpy": np.__version__}
 
 
 def _load():
@@ -635,7 +624,7 @@ def main(args: argparse.Namespace) -> int:
     meta = {"tag": tag, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": str(jax.devices()[0].device_kind) + f" ({backend})",
             "host": f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPU cores",
-            "load_before": _load(), "versions": _versions(), "precision": precision,
+            "load_before": _load(), "versions": report.software(), "precision": precision,
             "physics_dt_s": p0.timestep, "n_substeps": p0.n_substeps,
             "command": " ".join([os.path.basename(sys.argv[0])] + sys.argv[1:]),
             "variants": {v: VARIANTS[v] for v in variants}, "xla_flags": os.environ.get("XLA_FLAGS")}

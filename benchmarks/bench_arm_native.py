@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments import report
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 PARTS = ("pusher", "arm", "arm_loop")  # arm_loop: the per-step Python observation pass
@@ -43,15 +45,6 @@ def _cpu() -> str:
 
 def _load() -> list:
     return [round(v, 2) for v in os.getloadavg()]
-
-
-def _versions() -> dict:
-    import jax
-    import mujoco
-    from importlib.metadata import version
-
-    return {"python": platform.python_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "mujoco-mjx": version("mujoco-mjx"), "numpy": np.__version__}
 
 
 def _timed(sim) -> dict:
@@ -118,7 +111,7 @@ def run(args) -> dict:
 
     sys.path.insert(0, str(ROOT / "tests"))  # arm_twins: the reference observation pass
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-            "cpu": _cpu(), "cores": os.cpu_count(), "host": platform.platform(), "versions": _versions(),
+            "cpu": _cpu(), "cores": os.cpu_count(), "host": platform.platform(), "versions": report.software(),
             "jax_backend": jax.default_backend(), "batch": args.batch, "duration_s": args.duration,
             "repeats": args.repeats, "load_before": _load(),
             "command": "python -m benchmarks.bench_arm_native " + " ".join(sys.argv[1:])}

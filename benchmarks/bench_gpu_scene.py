@@ -48,6 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments import report
+
 VARIANTS = {  # PushingConfig overrides; names as in benchmarks/bench.py where they exist there
     "default": {},  # 4 / 8, elliptic
     "fast": {"iterations": 2, "ls_iterations": 4},
@@ -213,18 +215,6 @@ def summary(rows):
                     "rate_ok": rate_ok, "acc_same_ok": ok("same"), "acc_default_ok": ok("default"),
                     "all_same": bool(rate_ok and ok("same")), "all_default": bool(rate_ok and ok("default"))})
     return out
-
-
-def _versions():
-    from importlib.metadata import PackageNotFoundError, version
-
-    v = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "mujoco-warp", "warp-lang", "numpy"):
-        try:
-            v[name] = version(name)
-        except PackageNotFoundError:
-            v[name] = None
-    return v
 
 
 def _gpu():
@@ -863,7 +853,7 @@ def main(argv=None) -> int:
     meta = {"tag": tag, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": f"{jax.devices()[0].device_kind} ({backend})", "gpu": _gpu(),
             "host": f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPU cores",
-            "versions": _versions(), "precision": "float32", "duration_s": args.duration,
+            "versions": report.software(("mujoco-warp", "warp-lang")), "precision": "float32", "duration_s": args.duration,
             "acc_duration_s": acc_duration, "repeats": args.repeats, "parts": args.parts,
             "variants": {v: VARIANTS[v] for v in variants}, "warp_variants": wvariants, "batches": batches,
             "warp_batches": wbatches, "command": " ".join(["python -m benchmarks.bench_gpu_scene"] + sys.argv[1:]),

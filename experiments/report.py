@@ -34,14 +34,14 @@ BOX_TOL = 0.02
 SOFTWARE = ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "optax")
 
 
-def software() -> dict:
-    """Versions of Python and of the packages a result depends on (contact makes learning
-    chaotic: another release of one of them can take another learning path)."""
+def software(extra: tuple = ()) -> dict:
+    """Versions of Python and of the packages a result depends on, `extra` ones too (contact
+    makes learning chaotic: another release of one of them can take another learning path)."""
     import platform
     from importlib import metadata
 
     out = {"python": platform.python_version(), "machine": platform.machine()}
-    for name in SOFTWARE:
+    for name in SOFTWARE + tuple(extra):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:

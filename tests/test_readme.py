@@ -17,7 +17,8 @@ def test_tables_match_the_result_files():
 def test_no_references_outside_the_repo():
     words = re.compile(r"NOTES-mjx|ARCHITECTURE\.md|STYLE\.md|\bsession\b|\bissue \d", re.I)
     files = [ROOT / "README.md", *ROOT.glob("saphari_jax/**/*.py"), *ROOT.glob("experiments/*.py"),
-             *ROOT.glob("notebooks/*.ipynb"), *ROOT.glob("tests/*.py")]
+             *ROOT.glob("notebooks/*.ipynb"), *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"),
+             *ROOT.glob("benchmarks/results/**/*.json"), *ROOT.glob("benchmarks/results/**/*.md")]
     hits = [f"{f.relative_to(ROOT)}:{i + 1}" for f in files if f.name != "test_readme.py"
             for i, line in enumerate(f.read_text().splitlines()) if words.search(line)]
     assert not hits, hits
