@@ -17,7 +17,7 @@ for part in "$@"; do
   case $part in
     sweep)
       SECONDS=0
-      python3 -m saphari_jax.cli sweep --xi-x 0.005 0.01 0.02 0.04 --seeds $(seq 0 255) --rollouts 150 \
+      python3 -m saphari_jax.cli sweep --xi-x 0.005 0.01 0.02 0.04 --seeds $(seq 0 255) --rollouts 150 --ablation false \
         --no-plots --no-progress --out "$out/sweep1024" 2>&1 | tail -6
       echo "$SECONDS" > "$out/sweep1024/wall_s.txt"
       rm -f "$out/sweep1024/checkpoint.npz"; gzip -f "$out/sweep1024/results.csv" ;;

@@ -90,7 +90,8 @@ def claims() -> str:
     from experiments import report
 
     runs = [(k, _load(PUSH / k / "metrics.json")) for k in RUN_LABEL]
-    runs = [(k, dict(m, claims=report.claims(m["initial"], m["final"], m["initial"]["cost"], m["final"]["cost"])))
+    runs = [(k, dict(m, claims=report.claims(m["initial"], m["final"], m["initial"]["cost"], m["final"]["cost"],
+                                             m.get("final_attractors_only"))))
             for k, m in runs if m is not None]
     head = ["paper's statement (checked as)"] + [RUN_LABEL[k] for k, _ in runs]
     texts = list(dict.fromkeys(c["claim"] for _, m in runs for c in m["claims"]))

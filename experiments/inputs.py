@@ -3,25 +3,48 @@
 Every refusal is an `InputError` (a ValueError) whose message is one line naming the
 field, the value and what is allowed, e.g. ``total_rollouts = 20.0 is out of range;
 allowed: ...``. `one_line_errors` turns it into the command line's answer: that line on
-stderr and exit code 2. All checks run on the host before any model is built or compiled.
+stderr and exit code 2 (Ctrl-C: one line, exit code 130). All checks run on the host
+before any model is built or compiled.
+
+A results folder is held by the run writing it (`hold_folder`): a lock file (`LOCK`) made
+atomically in the folder records the holder's host, pid and start time, and a second run
+into a held folder is refused naming the holder. A lock left by a process that no longer
+runs on this host is taken over with a one-line note; one from another host is refused
+(remove the file once that run is gone). Only the writing process of a multi-host run
+(process 0, on a shared file system) holds the folder. The hold ends when the run ends:
+normally, by an error or by Ctrl-C.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import datetime
 import fnmatch
 import functools
 import hashlib
 import json
+import math
 import os
+import socket
+import stat
 import sys
+import time
+import uuid
 
 import numpy as np
 
-from saphari_jax.config import InputError, is_int, is_real, json_kind as _json_kind, short_repr  # noqa: F401
+from saphari_jax.config import (MAX_LEARNERS, InputError, is_int, is_real, json_kind as _json_kind,  # noqa: F401
+                                short_repr)
 
 CKPT = "checkpoint.npz"  # a run's checkpoint in its results folder
+LOCK = ".saphari-lock.json"  # the lock file of a held results folder
 EXIT_REFUSED = 2  # exit code of a refused input (argparse's own)
+EXIT_INTERRUPTED = 130  # exit code after Ctrl-C (128 + SIGINT, the shell's)
 MAX_SEED = 10**9  # random seeds stay int32 (the demonstrations draw from 10000 + seed)
+MAX_CONFIG_BYTES = 1_000_000  # largest --config file
+MAX_CONFIG_DEPTH = 16  # deepest nesting of objects and lists in a --config file
+KERNEL_FOLDERS = ("/proc", "/sys", "/dev")  # never a results folder (/dev/shm excepted)
 
 
 class Fields:
@@ -62,11 +85,24 @@ class Fields:
         self.check(name, isinstance(getattr(self.obj, name), bool), "true or false")
 
     def seeds(self, name: str = "seeds") -> None:
-        """A non-empty list of distinct non-negative ints (each one learner's random seed)."""
+        """A non-empty list of at most `MAX_LEARNERS` distinct non-negative ints (one learner's seed each)."""
         v = getattr(self.obj, name)
-        ok = (isinstance(v, (list, tuple)) and len(v) > 0 and all(is_int(s) and 0 <= s <= MAX_SEED for s in v)
-              and len(set(v)) == len(v))
-        self.check(name, ok, f"a non-empty list of distinct ints in [0, {MAX_SEED}]")
+        ok = (isinstance(v, (list, tuple)) and 0 < len(v) <= MAX_LEARNERS
+              and all(is_int(s) and 0 <= s <= MAX_SEED for s in v) and len(set(v)) == len(v))
+        self.check(name, ok, f"a non-empty list of at most {MAX_LEARNERS} distinct ints in [0, {MAX_SEED}]")
+
+
+def check_learners(n_settings: int, n_seeds: int, where: str = "") -> None:
+    """Refuses a run of more than `MAX_LEARNERS` learners (settings x seeds), before any is listed."""
+    n = n_settings * n_seeds
+    if n > MAX_LEARNERS:
+        raise InputError(f"{where}{n_settings} setting(s) x {n_seeds} seed(s) = {n} learners; allowed: at most "
+                         f"{MAX_LEARNERS} in one run (split it over several --out folders)")
+
+
+def grid_size(grid: dict) -> int:
+    """Settings a cartesian grid of lists holds (computed, never listed)."""
+    return math.prod(len(v) for v in grid.values() if isinstance(v, (list, tuple)))
 
 
 def one_line_errors(command: str):
@@ -74,36 +110,142 @@ def one_line_errors(command: str):
 
     Every refusal of a value in this code base is a ValueError naming the value (the
     experiments' `InputError`, the envs' and the maths' own checks), so none shows a
-    traceback; other exceptions (bugs, a full disk) still do.
+    traceback; other exceptions (bugs, a full disk) still do. Ctrl-C prints one line
+    saying what the checkpoint holds (`interrupted_line`) and returns 130. Folders this
+    call came to hold are released when it returns (`releases_holds`).
     """
     def wrap(main):
         @functools.wraps(main)
+        @releases_holds
         def run(args) -> int:
+            before = set(_HELD)
             try:
                 return main(args)
             except ValueError as e:
                 print(f"saphari-jax {command}: error: {' '.join(str(e).split())}", file=sys.stderr)
                 return EXIT_REFUSED
+            except KeyboardInterrupt as e:
+                held = getattr(e, "held", None) or [h for k, h in _HELD.items() if k not in before]
+                print(f"saphari-jax {command}: {interrupted_line(e, held)}", file=sys.stderr)
+                return EXIT_INTERRUPTED
+            except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, as the shell's tools do
+                with contextlib.suppress(OSError, ValueError, AttributeError):
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return 141  # 128 + SIGPIPE
         return run
     return wrap
 
 
+def releases_holds(fn):
+    """Decorates a run function: the folders it came to hold (`prepare_folder`, `guard_outputs`) are
+    released when it returns, raises or is interrupted; folders held before the call stay held."""
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        before = set(_HELD)
+        try:
+            return fn(*args, **kwargs)
+        except KeyboardInterrupt as e:  # `interrupted_line` describes the folders it held
+            if not getattr(e, "held", None):
+                e.held = [h for k, h in _HELD.items() if k not in before]
+            raise
+        finally:
+            for k in [k for k in _HELD if k not in before]:
+                _release(k)
+    return call
+
+
+def interrupted_line(e: BaseException, held=()) -> str:
+    """The line Ctrl-C prints: how many updates the checkpoint holds and what --resume does.
+
+    `e` is the KeyboardInterrupt (`parallel.Interrupted` carries `done` and `total`);
+    `held`: the folders held, whose checkpoint a plain interrupt describes.
+    """
+    done, total = getattr(e, "done", None), getattr(e, "total", None)
+    if done is not None and total is not None:
+        if done == 0:
+            return f"interrupted during update 1 of {total}, before the first checkpoint; nothing to resume"
+        if done >= total:
+            return (f"interrupted after update {done} of {total}, the last; the checkpoint is intact, --resume "
+                    "writes the results")
+        return f"interrupted after update {done} of {total}; the checkpoint is intact, --resume continues"
+    for h in held:
+        path = os.path.join(h.folder, CKPT)
+        if h.checkpointed and os.path.isfile(path):
+            return f"interrupted; the checkpoint {path} is intact, --resume continues"
+    return "interrupted"
+
+
 def read_json_object(path: str, what: str) -> dict:
-    """The JSON object in file `path` (`what` names its fields in the messages)."""
+    """The JSON object in file `path` (`what` names its fields in the messages).
+
+    Refused in one line: a file that cannot be read or is not a file (a FIFO is read, never
+    waited on at open), more than `MAX_CONFIG_BYTES`, nesting deeper than
+    `MAX_CONFIG_DEPTH`, invalid JSON, a key given twice in one object, and anything but an
+    object at the top level.
+    """
+    where = f"--config {path!r}"
+    text = _read_config(path, where)
+
+    def unique(pairs):
+        d = {}
+        for k, v in pairs:
+            if k in d:
+                raise InputError(f"{where} gives the key {k!r} twice in one object; allowed: each key once",
+                                 field="--config")
+            d[k] = v
+        return d
+
+    too_deep = f"; allowed: at most {MAX_CONFIG_DEPTH}"
     try:
-        with open(path) as f:
-            text = f.read()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"--config {path!r}: cannot read it ({getattr(e, 'strerror', None) or e})",
-                         field="--config") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"--config {path!r} is not valid JSON ({e})", field="--config") from None
+        d = json.loads(text, object_pairs_hook=unique)
+    except InputError:
+        raise
+    except RecursionError:  # deeper than the parser's own limit
+        raise InputError(f"{where} nests objects and lists too deep to read{too_deep}", field="--config") from None
+    except ValueError as e:  # JSONDecodeError, an int of too many digits
+        raise InputError(f"{where} is not valid JSON ({' '.join(str(e).split())})", field="--config") from None
+    depth = _json_depth(d)
+    if depth > MAX_CONFIG_DEPTH:
+        raise InputError(f"{where} nests objects and lists {depth} deep{too_deep}", field="--config")
     if not isinstance(d, dict):
-        raise InputError(f"--config {path!r} holds {_json_kind(d)} at the top level; allowed: an object "
+        raise InputError(f"{where} holds {_json_kind(d)} at the top level; allowed: an object "
                          f"of {what}", field="--config")
     return d
+
+
+def _read_config(path: str, where: str) -> str:
+    try:
+        st = os.stat(path)
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError(21, "it is a folder")
+        if not (stat.S_ISREG(st.st_mode) or stat.S_ISFIFO(st.st_mode)):
+            raise InputError(f"{where} is not a file; allowed: a JSON file", field="--config")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO without a writer does not block here
+        try:
+            os.set_blocking(fd, True)
+            with os.fdopen(fd, "rb", closefd=False) as f:
+                raw = f.read(MAX_CONFIG_BYTES + 1)
+        finally:
+            os.close(fd)
+        if len(raw) > MAX_CONFIG_BYTES:
+            size = f"{st.st_size / 1e6:.1f} MB" if stat.S_ISREG(st.st_mode) else f"over {MAX_CONFIG_BYTES} bytes"
+            raise InputError(f"{where} is {size}; allowed: at most {MAX_CONFIG_BYTES // 1_000_000} MB",
+                             field="--config")
+        return raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{where}: cannot read it ({getattr(e, 'strerror', None) or e})",
+                         field="--config") from None
+
+
+def _json_depth(v) -> int:
+    """Deepest nesting of objects and lists in a parsed JSON value (walked without recursion)."""
+    deepest, todo = 0, [(v, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (dict, list)):
+            deepest = max(deepest, d)
+            todo += [(x, d + 1) for x in (v.values() if isinstance(v, dict) else v)]
+    return deepest
 
 
 def object_of(d, what: str, where: str = "") -> None:
@@ -135,6 +277,11 @@ def check_writable(out: str) -> None:
     if os.path.lexists(out) and not os.path.isdir(out):
         raise InputError(f"--out {out!r} exists and is not a folder; allowed: a folder (new or of this run)",
                          field="--out")
+    real = os.path.realpath(out)
+    for top in KERNEL_FOLDERS:
+        if (real == top or real.startswith(top + "/")) and not (real + "/").startswith("/dev/shm/"):
+            raise InputError(f"--out {out!r} lies under {top}, a kernel file system; allowed: a folder on a disk",
+                             field="--out")
     probe = os.path.abspath(out)
     while not os.path.exists(probe):
         probe = os.path.dirname(probe)
@@ -145,19 +292,222 @@ def check_writable(out: str) -> None:
         raise InputError(f"--out {out!r} is not writable{where}", field="--out")
 
 
-def guard_outputs(out: str, outputs, overwrite: bool) -> None:
-    """Refuses a folder holding any of `outputs` (glob patterns) unless `overwrite`; with it, removes them.
+class Hold:
+    """This process's hold of a results folder: its lock file, its token, the folders it made."""
+
+    def __init__(self, folder: str, lock: str, token: str, made: list):
+        self.folder, self.lock, self.token, self.made = folder, lock, token, made
+        self.pid = os.getpid()
+        self.checkpointed = False  # the folder is a checkpointed run's (`prepare_folder`)
+
+
+_HELD: dict[str, Hold] = {}  # real path of a folder -> this process's hold of it
+
+
+def _key(out: str) -> str:
+    return os.path.realpath(out)
+
+
+def is_held(out: str) -> bool:
+    """Whether this process holds the folder `out`."""
+    return _key(out) in _HELD
+
+
+@contextlib.contextmanager
+def hold_folder(out: str, writer: bool = True):
+    """Holds the results folder `out` for the block (making it if need be), then releases it.
+
+    Refuses (`InputError`) a folder another live run holds. Nested holds of one folder in
+    one process are one hold; `writer=False` (a process of a multi-host run other than
+    process 0) holds nothing. A folder the hold made is removed again if it is left empty.
+    """
+    if writer:
+        check_writable(out)
+    took = _acquire(out, writer)
+    try:
+        yield
+    finally:
+        if took:
+            _release(_key(out))
+
+
+def _acquire(out: str, writer: bool = True) -> bool:
+    """Takes the lock of `out` unless this process holds it already; returns whether it took it."""
+    key = _key(out)
+    if not writer or key in _HELD:
+        return False
+    made = []
+    probe = os.path.abspath(out)
+    while not os.path.isdir(probe):
+        made.append(probe)
+        probe = os.path.dirname(probe)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {out!r} cannot be made ({e.strerror or e})", field="--out") from None
+    made.reverse()  # outermost first
+    lock = os.path.join(out, LOCK)
+    host, pid = socket.gethostname(), os.getpid()
+    token = uuid.uuid4().hex
+    record = {"host": host, "pid": pid, "since": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+              "argv": sys.argv[1:], "token": token}
+    try:
+        for _ in range(100):
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                text, holder = _read_lock(lock)
+                if text is None:
+                    continue  # released meanwhile
+                if not _stale(holder, host, key):
+                    gone = "" if holder.get("host") == host else f" (once that run is gone, remove {lock})"
+                    raise InputError(f"results folder {out!r} is held by another run ({_holder(holder)}); wait "
+                                     f"for it to end or choose another --out{gone}", field="--out")
+                print(f"saphari-jax: note: results folder {out!r} was held by a run that no longer runs "
+                      f"({_holder(holder)}); taking it over", file=sys.stderr)
+                _take_over(lock, text)
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(record, f)
+                f.flush()
+                os.fsync(f.fileno())
+            _HELD[key] = Hold(out, lock, token, made)
+            return True
+        raise InputError(f"results folder {out!r}: its lock {lock} keeps changing; choose another --out",
+                         field="--out")
+    except BaseException:
+        _remove_empty(made)
+        raise
+
+
+def _read_lock(lock: str):
+    """(text, holder dict) of a lock file; (None, None) once it is gone. A lock being written is waited for."""
+    text = ""
+    for _ in range(40):  # the holder writes its record right after making the file
+        try:
+            with open(lock) as f:
+                text = f.read()
+        except FileNotFoundError:
+            return None, None
+        except OSError:
+            break
+        try:
+            holder = json.loads(text)
+            if isinstance(holder, dict):
+                return text, holder
+        except ValueError:
+            pass
+        time.sleep(0.025)
+    return text, {}
+
+
+def _holder(h: dict) -> str:
+    if not h:
+        return "a lock file this program did not write"
+    return f"pid {h.get('pid')} on host {h.get('host')}, since {h.get('since')}"
+
+
+def _stale(h: dict, host: str, key: str) -> bool:
+    """A lock of this host whose process no longer runs (or a lock of this pid this process does not hold)."""
+    pid = h.get("pid")
+    if h.get("host") != host or not is_int(pid) or pid <= 0:
+        return False
+    if pid == os.getpid():
+        return key not in _HELD
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):
+        return True
+    except PermissionError:  # it runs, as another user
+        return False
+    return False
+
+
+def _take_over(lock: str, stale: str) -> None:
+    """Removes a stale lock, unless another run replaced it meanwhile (then it is put back)."""
+    aside = f"{lock}.{os.getpid()}.stale"
+    try:
+        os.rename(lock, aside)
+    except FileNotFoundError:
+        return
+    try:
+        with open(aside) as f:
+            moved = f.read()
+    except OSError:
+        moved = None
+    if moved != stale:  # a live run's fresh lock: back into place
+        try:
+            os.link(aside, lock)
+        except OSError:
+            pass
+    os.remove(aside)
+
+
+def _release(key: str) -> None:
+    h = _HELD.pop(key, None)
+    if h is None or h.pid != os.getpid():  # (a forked child does not release its parent's hold)
+        return
+    try:
+        with open(h.lock) as f:
+            mine = json.load(f).get("token") == h.token
+    except (OSError, ValueError, AttributeError):
+        mine = False
+    if mine:
+        try:
+            os.remove(h.lock)
+        except FileNotFoundError:
+            pass
+    _remove_empty(h.made)
+
+
+def _remove_empty(made) -> None:
+    for d in reversed(made):
+        try:
+            os.rmdir(d)
+        except OSError:  # not empty (or gone): kept
+            break
+
+
+@atexit.register
+def _release_all() -> None:
+    for k in list(_HELD):
+        _release(k)
+
+
+def guard_outputs(out: str, outputs, overwrite: bool, writer: bool = True) -> None:
+    """Holds `out` and refuses it if it holds any of `outputs` (glob patterns) unless `overwrite`.
 
     For experiments without a checkpoint (toy, modulation): their outputs are never replaced
-    silently.
+    silently; with `overwrite` they are removed. The hold lasts until the call decorated
+    with `releases_holds` (`one_line_errors` is one) or the `hold_folder` block around it ends.
     """
     check_writable(out)
-    found = matching(out, outputs)
-    if found and not overwrite:
-        raise InputError(f"results folder {out!r} already holds outputs ({', '.join(found[:4])}"
-                         f"{', ...' if len(found) > 4 else ''}); pass --overwrite to replace them or choose "
-                         "another --out", field="--out")
-    remove(out, found)
+    took = _acquire(out, writer)
+    try:
+        found = matching(out, outputs)
+        _plain_files(out, found)
+        if found and not overwrite:
+            raise InputError(f"results folder {out!r} already holds outputs ({_names(found)}); pass --overwrite "
+                             "to replace them or choose another --out", field="--out")
+        if writer:
+            remove(out, found)
+    except BaseException:
+        if took:
+            _release(_key(out))
+        raise
+
+
+def _names(found) -> str:
+    return f"{', '.join(found[:4])}{', ...' if len(found) > 4 else ''}"
+
+
+def _plain_files(out: str, found) -> None:
+    """Refuses outputs that are folders (never removed, never written over)."""
+    for n in found:
+        p = os.path.join(out, n)
+        if os.path.isdir(p) and not os.path.islink(p):
+            raise InputError(f"results folder {out!r}: {n} is a folder where the run writes a file; move it "
+                             "away or choose another --out", field="--out")
 
 
 def remove(folder: str, names) -> None:
@@ -172,51 +522,124 @@ def config_hash(cfg: dict) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def run_meta(cfg: dict, n_tells: int | None = None) -> dict:
+    """What a run's checkpoint records of it: its config (hash and fields) and its number of updates.
+
+    `prepare_folder` names the fields where another run's config differs from this one's.
+    """
+    meta = {"config_hash": config_hash(cfg), "config": json.loads(json.dumps(cfg, sort_keys=True, default=str))}
+    if n_tells is not None:
+        meta["n_tells"] = int(n_tells)
+    return meta
+
+
+def config_diff(old, new, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(field, old value, new value) of every field where two config dicts differ (dotted names for nested ones)."""
+    missing = "(not set)"
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new), key=str):
+            out += config_diff(old.get(k, missing), new.get(k, missing), f"{prefix}{k}.")
+        return out
+    norm = lambda v: json.loads(json.dumps(v, sort_keys=True, default=str))  # noqa: E731 (tuples as lists)
+    return [] if norm(old) == norm(new) else [(prefix[:-1], old, new)]
+
+
+def _another_run(out: str, meta: dict, cfg: dict) -> str:
+    """The refusal of a folder holding another run's checkpoint: its state and the fields that differ."""
+    n_done, n_tells = meta.get("n_done"), meta.get("n_tells")
+    state = ("" if not is_int(n_tells) or not is_int(n_done) else " (finished)" if n_done >= n_tells else
+             f" (unfinished: {n_done} of {n_tells} updates)")
+    old = meta.get("config")
+    if not isinstance(old, dict):
+        return f"results folder {out!r} holds the checkpoint of another run{state} (it does not record its config)"
+    kinds = old.get("kind", "push"), cfg.get("kind", "push")
+    if kinds[0] != kinds[1]:
+        return f"results folder {out!r} holds another run{state}: a {kinds[0]}; this one is a {kinds[1]}"
+    diff = config_diff(old, cfg)
+    if not diff:
+        return f"results folder {out!r} holds the checkpoint of another run{state}"
+
+    def fields(i):
+        return ", ".join(f"{d[0]}={short_repr(d[i], 40)}" for d in diff[:3])
+
+    more = f" (and {len(diff) - 3} more field(s))" if len(diff) > 3 else ""
+    return f"results folder {out!r} holds another run{state} with {fields(1)}; this one has {fields(2)}{more}"
+
+
 def prepare_folder(out: str, cfg: dict, resume: bool, overwrite: bool = False, outputs=(CKPT,),
-                   n_learners: int | None = None, n_tells: int | None = None) -> str | None:
-    """Checks the results folder before any compile; returns the checkpoint to resume or None.
+                   n_learners: int | None = None, n_tells: int | None = None, writer: bool = True) -> str | None:
+    """Holds the results folder and checks it before any compile; returns the checkpoint to resume or None.
 
     Nothing is ever overwritten silently. Refuses (`InputError`) an `out` that is a
-    file or not writable; a folder holding any of the run's `outputs` (glob patterns, the
-    checkpoint among them) unless `resume` continues the checkpoint found there or
-    `overwrite` is set; a checkpoint of another run (another config hash), even with
-    `resume`; and a damaged checkpoint (`verify_checkpoint`; `n_learners` and `n_tells`, where
-    given, fix its row count and length). `overwrite` removes the outputs found. Once the
-    folder is accepted, temporary files a killed checkpoint write left behind are removed.
+    file, not writable or held by another live run (`hold_folder`); a folder holding any of
+    the run's `outputs` (glob patterns, the checkpoint among them) unless `resume` continues
+    the checkpoint found there or `overwrite` is set; a checkpoint of another run (another
+    config: the message names the fields that differ where the checkpoint records its
+    config, `run_meta`), even with `resume`; and a damaged checkpoint (`verify_checkpoint`;
+    `n_learners` and `n_tells`, where given, fix its row count and length). `overwrite`
+    removes the outputs found. Once the folder is accepted, temporary files a killed
+    checkpoint write left behind are removed. The hold lasts until the call decorated with
+    `releases_holds` (`one_line_errors` is one) or the `hold_folder` block around it ends
+    (at the latest, when the process exits); a refusal releases it at once. With
+    `writer` False (not process 0 of a multi-host run) the folder is checked, not held,
+    and nothing is removed.
     """
-    from saphari_jax.engine import checkpoint
-
     check_writable(out)
     if resume and overwrite:
         raise InputError("--resume and --overwrite exclude each other: continue the run in "
-                                f"{out!r} or replace it")
+                         f"{out!r} or replace it")
+    took = _acquire(out, writer)
+    try:
+        path = _prepare(out, cfg, resume, overwrite, outputs, n_learners, n_tells, writer)
+    except BaseException:
+        if took:
+            _release(_key(out))
+        raise
+    if _key(out) in _HELD:
+        _HELD[_key(out)].checkpointed = True
+    return path
+
+
+def _prepare(out, cfg, resume, overwrite, outputs, n_learners, n_tells, writer) -> str | None:
+    from saphari_jax.engine import checkpoint
+
     found = matching(out, outputs)
     path = os.path.join(out, CKPT)
     again = "; pass --overwrite to replace it or choose another --out"
+    if os.path.lexists(path) and not os.path.isfile(path):
+        raise InputError(f"results folder {out!r}: {CKPT} is not a file (a folder or a broken link); move it "
+                         "away or choose another --out", field="--out")
+    _plain_files(out, found)
     if overwrite:
-        remove(out, found)
+        if writer:
+            remove(out, found)
     elif os.path.exists(path):
         try:
             arrays, meta = checkpoint.read(path)
         except ValueError as e:  # a foreign or damaged file is never overwritten either
             raise InputError(f"results folder {out!r}: {e}{again}") from None
         if meta.get("config_hash") != config_hash(cfg):
-            raise InputError(f"results folder {out!r} holds the checkpoint of another run (config hash "
-                                    f"{meta.get('config_hash')} != {config_hash(cfg)}){again}")
+            raise InputError(_another_run(out, meta, cfg) + again)
+        n_done = meta.get("n_done")
         if not resume:
-            raise InputError(f"results folder {out!r} already holds this run's checkpoint "
-                                    f"({meta.get('n_done')} updates done); pass --resume to continue it, "
-                                    "--overwrite to start afresh, or choose another --out")
+            if is_int(n_done) and n_tells is not None and n_done >= n_tells:
+                raise InputError(f"results folder {out!r} holds this run, finished ({n_done} updates); pass "
+                                 "--resume to print its results, --overwrite to run it again, or choose another "
+                                 "--out")
+            of = f" of {n_tells}" if n_tells is not None else ""
+            raise InputError(f"results folder {out!r} holds this run, unfinished ({n_done}{of} updates done); "
+                             "--resume continues it, --overwrite starts it afresh, or choose another --out")
         try:
             verify_checkpoint(arrays, meta, n_learners, n_tells)
         except ValueError as e:
             raise InputError(f"results folder {out!r}: checkpoint {path} is damaged ({e}){again}") from None
     elif found:
-        raise InputError(f"results folder {out!r} holds the outputs of an earlier run "
-                                f"({', '.join(found[:4])}{', ...' if len(found) > 4 else ''}) and no checkpoint "
-                                f"to {'resume' if resume else 'continue'}; pass --overwrite to replace them or "
-                                "choose another --out")
-    checkpoint.remove_orphans(out)
+        raise InputError(f"results folder {out!r} holds the outputs of an earlier run ({_names(found)}) and no "
+                         f"checkpoint to {'resume' if resume else 'continue'}; pass --overwrite to replace them "
+                         "or choose another --out")
+    if writer:
+        checkpoint.remove_orphans(out)
     return path if os.path.exists(path) else None
 
 

@@ -34,7 +34,7 @@ MAX_ROLLOUTS = 100_000  # per learner
 GPU_PRESET = {"precision": "float32", "iterations": 2, "ls_iterations": 2, "cone": "pyramidal"}
 BOX_TOL = 0.01  # m
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
-OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png",
+OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png", "push*.mp4",
            "ext_force*.png", "ext_torque*.png", "stiffness*.png", inputs.CKPT)
 
 
@@ -65,9 +65,14 @@ class PushConfig:
     noise_model: str = setting("psd", "stiffness exploration: psd (the paper's) or sym_proj",
                                choices=("psd", "sym_proj"), **SWEEP)
     per_step_noise: bool = setting(False, "new noise every step (the paper holds it over a rollout)", kind="bool")
+    ablation: bool = setting(True, "also learn every random seed with the stiffness exploration off (attractors "
+                             "only: p_factor 0), same demonstrations, noise and rollouts, to check that C-PI2 "
+                             "needs its stiffness learning", kind="bool")
     n_basis: int = setting(10, "p, Gaussian basis functions", kind="int", lo=3, hi=1000)
     basis_variance: float = setting(0.3, "Sigma^T, basis width", unit="s^2", lo=1e-6, hi=100)
     kappa_init: float = setting(400.0, "initial stiffness (single demonstration)", unit="N/m", lo=0, hi=1e5)
+    n_demos: int = setting(1, "demonstrations per random seed; several set the initial stiffness from their "
+                           "spread, within [300, 500] N/m as the paper's PbD", kind="int", lo=1, hi=100)
     kappa_v: float = setting(40.0, "damping", unit="N s/m", lo=0, hi=1e4)
     demo_t_start: float = setting(0.5, "planned start of the movement: the demonstration starts and eq. (24)'s "
                                   "window opens", unit="s", lo=0, hi=100)
@@ -150,6 +155,19 @@ class PushConfig:
             raise config.InputError(str(e).replace(f"{cls.__name__}.", "physics.", 1)) from None
 
     @property
+    def runs_ablation(self) -> bool:
+        """The attractor-only learners run beside the configured ones (`ablation`, stiffness noise on)."""
+        return self.ablation and self.p_factor > 0
+
+    def learner_labels(self) -> list[dict]:
+        """One label per learner in the batched call: the configured ones, then the attractor-only twins."""
+        base = {"noise_model": self.noise_model, "xi_x": self.xi_x}
+        out = [{"seed": s, **base, "p_factor": self.p_factor, "learner": "c_pi2"} for s in self.seeds]
+        if self.runs_ablation:
+            out += [{"seed": s, **base, "p_factor": 0.0, "learner": "attractors_only"} for s in self.seeds]
+        return out
+
+    @property
     def n_tells(self) -> int:
         return self.total_rollouts // (self.n_rollouts - self.n_reuse)
 
@@ -226,7 +244,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_flags(p)
     add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness for each random seed")
+    p.add_argument("--per-seed", action="store_true", help="also draw Figs. 3-4 and the stiffness, and render the "
+                   "video, for each random seed")
+    p.add_argument("--no-video", action="store_true", help="do not render push.mp4 (the initial and the learned "
+                   "policy of the first random seed, side by side)")
     p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
 
 
@@ -276,8 +297,12 @@ def make_weights(cfg: PushConfig, dtype):
                            t_window=target_window(cfg), target=cfg.target)
 
 
-def build(cfg: PushConfig):
-    """Env, basis, cost, learner, initial states (S-batched) and cost weights for `cfg`."""
+def build(cfg: PushConfig, with_ablation: bool = False):
+    """Env, basis, cost, learner, initial states (S-batched) and cost weights for `cfg`.
+
+    With `with_ablation` (and `cfg.runs_ablation`) the batch holds 2 S learners: the S configured
+    ones, then the same S with p_factor 0 (`PushConfig.learner_labels`).
+    """
     import jax
     import jax.numpy as jnp
 
@@ -297,17 +322,20 @@ def build(cfg: PushConfig):
     xg = jnp.asarray(getattr(pcfg, "x_goal", pushing.X_GOAL), basis.h.dtype)
     thetas = []
     for s in cfg.seeds:
-        demo = synthetic_demos(jax.random.key(10_000 + s), basis.t, x0, xg, n_demos=1,
+        demo = synthetic_demos(jax.random.key(10_000 + s), basis.t, x0, xg, n_demos=cfg.n_demos,
                                t_start=cfg.demo_t_start, t_move=cfg.demo_t_move)
         th = fit_cdmp(demo, basis, kappa_init=cfg.kappa_init, kappa_v=cfg.kappa_v)
         validate_params(th, n_basis=cfg.n_basis, m=3)
         thetas.append(th)
-    h = cfg.hyper(basis.h.dtype)
+    hypers = [cfg.hyper(basis.h.dtype)] * len(thetas)
+    if with_ablation and cfg.runs_ablation:  # the same learners with the stiffness exploration off
+        thetas = thetas + thetas
+        hypers = hypers + [dataclasses.replace(cfg, p_factor=0.0).hyper(basis.h.dtype)] * len(cfg.seeds)
     stack = lambda *xs: jnp.stack(xs)  # noqa: E731
     theta_b = jax.tree.map(stack, *thetas)
-    states = jax.vmap(learner.init, in_axes=(0, None))(theta_b, h)
+    states = jax.vmap(learner.init)(theta_b, jax.tree.map(stack, *hypers))
     w = make_weights(cfg, basis.h.dtype)
-    w_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
+    w_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(thetas),) + a.shape), w)
     # ||T_ext|| of eq. (22): the arm's joint-torque estimate, the pusher's contact force
     cost = pushing_cost(ext_source="torque" if cfg.robot == "arm" else "force")
     return env, basis, cost, learner, states, theta_b, w_b
@@ -334,7 +362,7 @@ def physics_check(cfg: PushConfig, theta=None, res=None, n_seeds: int = 4) -> di
     else:
         env, basis, cost, _, _, _, w = build(dataclasses.replace(cfg, seeds=cfg.seeds[:1]))
         w = make_weights(cfg, basis.h.dtype)
-        w = jax.tree.map(lambda a: np.broadcast_to(a, (len(cfg.seeds),) + a.shape), w)
+        w = jax.tree.map(lambda a: np.broadcast_to(a, (np.shape(theta.kappa_v)[0],) + a.shape), w)
     ref_cfg = cfg.without_preset()
     _, ref = make_native_eval(ref_cfg.physics_config(), basis, cost)(theta, w)
     a = np.asarray(res.trace.obs.x_obj[:, -1], np.float64)
@@ -357,11 +385,12 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
     return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed,
-               overwrite=args.overwrite)
+               overwrite=args.overwrite, video=not args.no_video)
 
 
+@inputs.releases_holds  # the folder prepare_folder holds is released when the run ends
 def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, per_seed: bool = False,
-        overwrite: bool = False, physics_check_failed: dict | None = None) -> int:
+        overwrite: bool = False, physics_check_failed: dict | None = None, video: bool = True) -> int:
     """Runs the reproduction and writes every output into `out`.
 
     A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
@@ -371,7 +400,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     """
     cfg = cfg.resolved().validate()
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
-                                        n_learners=len(cfg.seeds), n_tells=cfg.n_tells)
+                                        n_learners=len(cfg.learner_labels()), n_tells=cfg.n_tells)
     if resume_from is not None and inputs.updates_done(resume_from) == cfg.n_tells:
         metrics = report.finished_push(out, cfg.to_dict())
         if metrics is not None:
@@ -389,7 +418,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     if cfg.robot == "arm" and cfg.backend == "mjx" and jax.default_backend() == "cpu":
         print("push: note: MJX runs the 7-DoF arm at about 36-190 physics steps/s on a CPU (README, 'The "
               "arm'), so this run may take hours; --backend native runs it in about a minute", file=sys.stderr)
-    env, basis, cost, learner, states, theta0, w = build(cfg)
+    env, basis, cost, learner, states, theta0, w = build(cfg, with_ablation=True)
     update = make_update(learner, env, basis, cost)
     native_update = None
     # rollouts = 0 on the learning curve: the initial policies, noise-free
@@ -400,8 +429,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
 
         native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
         evalf = make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
-    labels = [{"seed": s, "noise_model": cfg.noise_model, "xi_x": cfg.xi_x, "p_factor": cfg.p_factor}
-              for s in cfg.seeds]
+    labels = cfg.learner_labels()
     t_build = time.perf_counter() - t_start
 
     t0 = time.perf_counter()
@@ -413,18 +441,25 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
         check = physics_check(cfg, theta0, jax.device_get(res_init))
         if not check["pass"]:
             print(preset_fallback_note("push", check), file=sys.stderr)
-            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite, physics_check_failed=check)
+            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite, physics_check_failed=check,
+                       video=video)
 
-    states, rows, timing = parallel.run_learners(update, states, w, list(cfg.seeds), labels,
+    states, rows, timing = parallel.run_learners(update, states, w, [lb["seed"] for lb in labels], labels,
                                                  cfg.n_tells, os.path.join(out, inputs.CKPT),
-                                                 {"config_hash": inputs.config_hash(cfg.to_dict())}, resume_from,
+                                                 inputs.run_meta(cfg.to_dict(), cfg.n_tells), resume_from,
                                                  progress, batched_update=native_update)
     t0 = time.perf_counter()
     c_final, res_final = evalf(states.theta, w)
     jax.block_until_ready(c_final)
     t_eval = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if video:  # MuJoCo C replays the noise-free policies; a machine without OpenGL gets one line, no video
+        from experiments import render
+
+        render.render_push(cfg, out, theta0, states.theta, per_seed=per_seed, rollouts=states.n_rollouts)
+    t_video = time.perf_counter() - t0
     report.write_push(out, cfg, target_window(cfg), rows, jax.device_get(c_init), jax.device_get(res_init),
                   jax.device_get(c_final), jax.device_get(res_final),
-                  {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval,
+                  {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval, "video_s": t_video,
                    **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
     return 0

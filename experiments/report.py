@@ -29,6 +29,14 @@ PEAK_MAX = 0.2  # m/s, the learned x2 velocity peak stays below this
 # policy ends past the demonstration's box, and by how much changes from one rounding-level
 # difference in the physics to the next (learning through contact is chaotic).
 BOX_TOL = 0.02
+# "C-PI2 needs its stiffness learning": the configured learners' final noise-free cost is at most
+# this fraction of the attractor-only learners' (same seeds, noise and rollouts; mean over seeds),
+# and their window velocity error is no worse
+ABLATION_COST_RATIO = 0.95
+# "the robot learns to increase its stiffness when the task requires it": the largest stiffness
+# eigenvalue rises by at least this much over eq. (24)'s window (the push) ...
+K_RISE_MIN = 40.0  # N/m
+K_RISE_AFTER_MAX = 0.5  # ... and after the window by at most this fraction of the window's rise
 
 
 SOFTWARE = ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "optax")
@@ -65,7 +73,7 @@ def phase_masks(t: np.ndarray, window: tuple[float, float]) -> dict:
     return {"window": win, "after": t > window[1], "whole": np.ones_like(win)}
 
 
-def rollout_summary(res, window, v_target: float, x_obj_ref=None) -> dict:
+def rollout_summary(res, window, v_target: float, x_obj_ref=None, push_dir=None) -> dict:
     """Per random seed (leading S axis) scalars of noise-free rollouts with traces.
 
     Args:
@@ -73,17 +81,25 @@ def rollout_summary(res, window, v_target: float, x_obj_ref=None) -> dict:
       window: s, (t_on, t_off).
       v_target: m/s, the target speed along x2.
       x_obj_ref: (S, 3) m, where the demonstration leaves the box (for `box_vs_demo`).
+      push_dir: (3,) unit push direction (default x2): stiffness along it and across it.
     """
     obs = res.trace.obs
     t = np.asarray(obs.t[0])
     v2 = np.asarray(obs.xd[..., 1])  # (S, N) m/s
     f = np.linalg.norm(np.asarray(obs.f_ext), axis=-1)  # (S, N) N
     k = np.asarray(res.metrics["k_eig"])  # (S, N, 3) N/m
+    kmat = np.asarray(res.trace.action.k)  # (S, N, 3, 3) N/m
+    u = np.asarray(push_dir if push_dir is not None else (0.0, 1.0, 0.0), float)
+    u_across = np.array([-u[1], u[0], 0.0]) / np.linalg.norm(u[:2])  # horizontal, normal to the push
+    k_along = np.einsum("i,snij,j->sn", u, kmat, u)  # (S, N) N/m, u^T K u
+    k_across = np.einsum("i,snij,j->sn", u_across, kmat, u_across)
     out = {}
     for name, mk in phase_masks(t, window).items():
         out[f"{name}_speed_err"] = np.mean(np.abs(v2[:, mk] - (v_target if name == "window" else 0.0)), 1)
         out[f"{name}_f_ext_mean"] = np.mean(f[:, mk], 1)
         out[f"{name}_k_eig_max_mean"] = np.mean(k[:, mk, -1], 1)
+        out[f"{name}_k_along_mean"] = np.mean(k_along[:, mk], 1)
+        out[f"{name}_k_across_mean"] = np.mean(k_across[:, mk], 1)
         if "tau_ext" in res.metrics:
             out[f"{name}_tau_ext_mean"] = np.mean(np.asarray(res.metrics["tau_ext"])[:, mk], 1)
     out["whole_speed_err"] = np.mean(np.abs(v2 - np.where(phase_masks(t, window)["window"], v_target, 0.0)), 1)
@@ -99,14 +115,49 @@ def rollout_summary(res, window, v_target: float, x_obj_ref=None) -> dict:
     return {k: np.asarray(v).tolist() for k, v in out.items()}
 
 
-def claims(init: dict, final: dict, cost0, cost1) -> list[dict]:
-    """The paper's statements of Sec. 2.4 checked on the run: statement, measured, pass."""
+def ablation_claim(final: dict, cost1, ablation: dict | None) -> dict:
+    """"C-PI2 needs its stiffness learning": the configured learners against the attractor-only ones.
+
+    ablation: the attractor-only learners' final summary with its "cost", or None (not run).
+    """
+    claim = ("C-PI2 needs its stiffness learning: it beats the same learners with the stiffness exploration "
+             f"off (attractors only; same random seeds, noise and rollouts): final noise-free cost <= "
+             f"{ABLATION_COST_RATIO}x theirs and window mean |v2 - 0.1| no worse (means over random seeds)")
+    if ablation is None:
+        return {"claim": claim, "measured": "not run (ablation off, or no stiffness exploration to switch off)",
+                "pass": False}
+    r = float(np.mean(cost1) / np.mean(ablation["cost"]))
+    e1, ea = float(np.mean(final["window_speed_err"])), float(np.mean(ablation["window_speed_err"]))
+    return {"claim": claim,
+            "measured": f"cost {np.mean(cost1):.4g} vs {np.mean(ablation['cost']):.4g} ({r:.3f}x); window error "
+                        f"{e1:.4f} vs {ea:.4f} m/s",
+            "pass": bool(r <= ABLATION_COST_RATIO and e1 <= ea)}
+
+
+def stiffness_claim(init: dict, final: dict) -> dict:
+    """"The robot learns to increase its stiffness when the task requires it": during the push, not after."""
+    rise = {ph: float(np.mean(final[f"{ph}_k_eig_max_mean"]) - np.mean(init[f"{ph}_k_eig_max_mean"]))
+            for ph in ("window", "after")}
+    d = lambda k: float(np.mean(final[k]) - np.mean(init[k])) if k in final and k in init else float("nan")  # noqa: E731
+    along, across = d("window_k_along_mean"), d("window_k_across_mean")
+    return {"claim": "the robot learns to increase its stiffness when the task requires it: the largest stiffness "
+                     f"eigenvalue rises by >= {K_RISE_MIN:.0f} N/m over the window (the push) and after it by at most "
+                     f"{K_RISE_AFTER_MAX:.0%} of that (means over random seeds)",
+            "measured": f"{rise['window']:+.0f} N/m in the window, {rise['after']:+.0f} N/m after it; in the window "
+                        f"{along:+.0f} N/m along the push, {across:+.0f} N/m across it",
+            "pass": bool(rise["window"] >= K_RISE_MIN and rise["after"] <= K_RISE_AFTER_MAX * rise["window"])}
+
+
+def claims(init: dict, final: dict, cost0, cost1, ablation: dict | None = None) -> list[dict]:
+    """The paper's statements of Sec. 2.4 checked on the run: statement, measured, pass.
+
+    ablation: the attractor-only learners' final summary with "cost" (`ablation_claim`), or None.
+    """
     e0, e1 = np.mean(init["window_speed_err"]), np.mean(final["window_speed_err"])
     p0, p1 = np.mean(init["peak_v2"]), np.mean(final["peak_v2"])
     f0, f1 = np.mean(init["whole_f_ext_mean"]), np.mean(final["whole_f_ext_mean"])
     d = np.asarray(final["final_box"]) - np.asarray(init["final_box"])  # (S, 3) m, learned - demonstration
     along, across = d[:, 1], np.abs(d[:, 0])
-    k0, k1 = np.mean(init["window_k_eig_max_mean"]), np.mean(final["window_k_eig_max_mean"])
     c0, c1 = np.asarray(cost0), np.asarray(cost1)
     rows = [
         {"claim": "Fig. 3: after learning the velocity is significantly closer to the constant 0.1 m/s "
@@ -130,15 +181,12 @@ def claims(init: dict, final: dict, cost0, cost1) -> list[dict]:
         rows.append({"claim": "Fig. 4 (arm): the estimated external joint torques |T_ext| are reduced (mean over "
                               "the rollout)",
                      "measured": f"{t0:.2f} -> {t1:.2f} N m", "pass": bool(t1 < t0)})
-    rows += [
-        {"claim": "C-PI2 lowers the cost for every random seed (learning curve)",
-         "measured": "cost ratio initial/final per random seed: " + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
-         "pass": bool(np.all(c1 < c0))},
-        {"claim": "the robot learns to increase its stiffness when the task requires it "
-                  "(largest stiffness eigenvalue over the window, mean over random seeds)",
-         "measured": f"{k0:.0f} -> {k1:.0f} N/m",
-         "pass": bool(k1 > k0)},
-    ]
+    rows.append({"claim": "C-PI2 lowers the cost for every random seed (learning curve)",
+                 "measured": "cost ratio initial/final per random seed: "
+                             + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
+                 "pass": bool(np.all(c1 < c0))})
+    rows.append(ablation_claim(final, cost1, ablation))
+    rows.append(stiffness_claim(init, final))
     return rows
 
 
@@ -229,9 +277,22 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     """metrics.json (phases, claims, the GPU preset's physics check where it ran), updates.csv,
     traces.csv, claims.md and the figures of a `push` run (`cfg`: its PushConfig, `window`: eq. (24)'s
     [t_on, t_off] in s; r0, r1: traced RolloutResults of the initial and learned policies, c0, c1 their costs)."""
+    import jax
+
     s = len(cfg.seeds)
-    init = rollout_summary(r0, window, cfg.v_target)
-    final = rollout_summary(r1, window, cfg.v_target, x_obj_ref=init["final_box"])
+    first = lambda tree, sl: jax.tree.map(lambda a: np.asarray(a)[sl], tree)  # noqa: E731
+    abl = None
+    push_dir = push_direction(cfg)
+    if cfg.runs_ablation:  # learners S..2S-1: the same seeds with the stiffness exploration off
+        abl = rollout_summary(first(r1, slice(s, 2 * s)), window, cfg.v_target, push_dir=push_dir)
+        abl["cost"] = np.asarray(c1)[s:2 * s].tolist()
+    c0, r0, c1, r1 = (first(x, slice(0, s)) for x in (c0, r0, c1, r1))
+    all_rows, rows = rows, [r for r in rows if r.get("learner", "c_pi2") == "c_pi2"]
+    init = rollout_summary(r0, window, cfg.v_target, push_dir=push_dir)
+    final = rollout_summary(r1, window, cfg.v_target, x_obj_ref=init["final_box"], push_dir=push_dir)
+    if abl is not None:
+        abl["box_vs_demo"] = np.linalg.norm(np.asarray(abl["final_box"]) - np.asarray(init["final_box"]),
+                                            axis=-1).tolist()
     init["box_vs_demo"] = [0.0] * s
     init["cost"], final["cost"] = np.asarray(c0).tolist(), np.asarray(c1).tolist()
     # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts
@@ -246,12 +307,13 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     ratio = np.asarray(c0) / np.asarray(c1)
     # flag learned policies that stopped pushing the box (bypass detector)
     skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
-    checked = claims(init, final, c0, c1)
+    checked = claims(init, final, c0, c1, abl)
     metrics = {
         "config": cfg.to_dict(),
         "target_window_s": list(window),
         "initial": init,
         "final": final,
+        **({"final_attractors_only": abl} if abl is not None else {}),
         "cost_ratio_initial_over_final": ratio.tolist(),
         "cost_ratio_mean": float(np.mean(ratio)),
         "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),
@@ -266,9 +328,9 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     with open(os.path.join(out, "claims.md"), "w") as f:
         f.write(claims_markdown(checked))
     with open(os.path.join(out, "updates.csv"), "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        wr = csv.DictWriter(f, fieldnames=list(all_rows[0].keys()))
         wr.writeheader()
-        wr.writerows(rows)
+        wr.writerows(all_rows)
     t = np.asarray(r0.trace.obs.t[0])
     with open(os.path.join(out, "traces.csv"), "w", newline="") as f:
         wr = csv.writer(f)
@@ -287,6 +349,14 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     trace_figures(out, t, r0, r1, list(cfg.seeds), cfg.total_rollouts, cfg.v_target, window, per_seed)
 
     print_push(metrics, out)
+
+
+def push_direction(cfg) -> np.ndarray:
+    """(3,) unit horizontal direction of the push (start to goal) of a PushConfig."""
+    from experiments.push import start_goal
+    from saphari_jax.envs.scene import channel_direction
+
+    return channel_direction(*start_goal(cfg))
 
 
 def finished_push(out: str, cfg: dict) -> dict | None:

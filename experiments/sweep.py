@@ -121,6 +121,9 @@ class SweepConfig:
                      "as --xi-x): an empty grid holds no setting to sweep")
         if self.seeds is not None:
             f.seeds("seeds")
+        seeds = self.seed_list()  # the number of learners before any setting is listed
+        inputs.check_learners(len(self.settings) if self.settings is not None else inputs.grid_size(self.grid),
+                              len(seeds) if isinstance(seeds, (list, tuple)) else 1, where="sweep config: ")
         settings = self.setting_list()
         for s in settings:  # every value through PushConfig.validate, like the base's
             try:
@@ -133,13 +136,56 @@ class SweepConfig:
             raise inputs.InputError("sweep config: the settings repeat a setting")
         return self
 
-    def learners(self) -> list[dict]:
-        """One label per learner: learner index, setting index, seed and every swept value."""
+    def ablation_settings(self) -> list[dict]:
+        """The attractor-only twins (p_factor 0) of the settings that explore stiffness, where the base's
+        `ablation` is on and the sweep does not already hold the twin; learned beside the others."""
+        if not self.push_config().ablation:
+            return []
+        held = {json.dumps(self._twin_key(s), sort_keys=True) for s in self.setting_list()
+                if self.push_config(s).p_factor == 0}
         out = []
-        for j, s in enumerate(self.setting_list()):
+        for s in self.setting_list():
+            if self.push_config(s).p_factor == 0:
+                continue
+            key = json.dumps(self._twin_key(s), sort_keys=True)
+            if key not in held:
+                held.add(key)
+                out.append({**{k: v for k, v in s.items() if k != "noise_model"}, "p_factor": 0.0})
+        return out
+
+    def _twin_key(self, setting: dict) -> dict:
+        """What an attractor-only twin shares with a setting: every swept value but p_factor and the noise
+        model (with p_factor 0 no stiffness noise is drawn)."""
+        pc = self.push_config(setting)
+        return {k: getattr(pc, k) for k in SWEEPABLE if k not in ("p_factor", "noise_model")}
+
+    def twin_of(self, j: int) -> int | None:
+        """Index (into `all_settings`) of setting j's attractor-only twin, None where j explores no stiffness."""
+        settings = self.all_settings()
+        if j >= len(self.setting_list()) or self.push_config(settings[j]).p_factor == 0:
+            return None
+        key = self._twin_key(settings[j])
+        for i, s in enumerate(settings):
+            if self.push_config(s).p_factor == 0 and self._twin_key(s) == key:
+                return i
+        return None
+
+    def all_settings(self) -> list[dict]:
+        """The sweep's settings, then their attractor-only twins (`ablation_settings`)."""
+        return self.setting_list() + self.ablation_settings()
+
+    def learners(self) -> list[dict]:
+        """One label per learner: learner index, setting index, seed and every swept value.
+
+        Settings index `all_settings`: the swept ones first, then the attractor-only twins
+        (label "ablation" true).
+        """
+        out = []
+        n_swept = len(self.setting_list())
+        for j, s in enumerate(self.all_settings()):
             pc = self.push_config(s)
             for seed in self.seed_list():
-                lab = {"learner": len(out), "setting": j, "seed": int(seed)}
+                lab = {"learner": len(out), "setting": j, "seed": int(seed), "ablation": j >= n_swept}
                 lab.update({k: getattr(pc, k) for k in SWEEPABLE})
                 out.append(lab)
         return out
@@ -259,7 +305,7 @@ def build_groups(cfg: SweepConfig):
         dt = basis.h.dtype
         idx = np.asarray([seeds.index(lab["seed"]) for lab in labs])
         theta = jax.tree.map(lambda a: a[idx], theta_b)
-        learner_cfgs = [cfg.push_config(cfg.setting_list()[lab["setting"]]) for lab in labs]
+        learner_cfgs = [cfg.push_config(cfg.all_settings()[lab["setting"]]) for lab in labs]
         h = jax.tree.map(stack, *(c.hyper(dt) for c in learner_cfgs))
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
         w = jax.tree.map(stack, *(push.make_weights(c, dt) for c in learner_cfgs))
@@ -273,6 +319,7 @@ def build_groups(cfg: SweepConfig):
     return groups, pc
 
 
+@inputs.releases_holds  # the folder prepare_folder holds is released when the run ends
 def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True, plots: bool = True,
         cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
         process_id=None, overwrite: bool = False) -> int:
@@ -303,8 +350,14 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": resolved.physics})
     hcfg = cfg.hash_dict()
     n_tells = cfg.push_config().n_tells
+    if mesh is not None:  # a multi-host run: only process 0 holds and writes the folder
+        import jax
+
+        writer = jax.process_index() == 0
+    else:
+        writer = True
     resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
-                                        n_learners=len(cfg.learners()), n_tells=n_tells)
+                                        n_learners=len(cfg.learners()), n_tells=n_tells, writer=writer)
     if resume_from is not None and inputs.updates_done(resume_from) == n_tells:
         try:
             with open(os.path.join(out, "summary.json")) as fh:
@@ -337,7 +390,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     t_build = time.perf_counter() - t_start
     native = pc.backend == "native"  # host-side updates: plain arrays, no device sharding
     _, rows, timing = parallel.run_groups(groups, pc.n_tells, os.path.join(out, inputs.CKPT),
-                                          {"config_hash": inputs.config_hash(hcfg)}, resume_from, progress,
+                                          inputs.run_meta(hcfg, pc.n_tells), resume_from, progress,
                                           mesh=None if native else mesh, final_eval=True)
     rows.sort(key=lambda r: (r["learner"], r["tell"]))
     timing.update(build_s=t_build, total_s=time.perf_counter() - t_start)

@@ -39,7 +39,8 @@ def _setting_table(cfg, rows: list[dict]) -> list[dict]:
     final = [r for r in rows if r["phase"] == "final"]
     first = {r["learner"]: r for r in rows if r["tell"] == 1}
     out = []
-    for j, s in enumerate(cfg.setting_list()):
+    settings = cfg.all_settings()
+    for j, s in enumerate(settings):
         fr = sorted((r for r in final if r["setting"] == j), key=lambda r: r["seed"])
         c = np.asarray([r["cost"] for r in fr], float)
         c0 = np.asarray([first[r["learner"]]["cost"] for r in fr], float)
@@ -65,11 +66,32 @@ def _setting_table(cfg, rows: list[dict]) -> list[dict]:
             "k_eig_mean": [float(np.mean([r[f"k_eig_{i}"] for r in fr])) for i in range(3)],
             "n_nonfinite": int(np.sum(bad)),
             "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),
+            "ablation": j >= len(cfg.setting_list()),
         })
+    for t in out:  # the ablation gap: final cost against the same learners with the stiffness exploration off
+        twin = cfg.twin_of(t["setting"])
+        tw = out[twin] if twin is not None else None
+        t["ablation_setting"] = twin
+        t["ablation_cost_ratio"] = None if tw is None else t["cost_mean"] / tw["cost_mean"]
+        t["ablation_window_speed_err"] = None if tw is None else tw["window_speed_err_mean"]
     return out
 
 
+def add_ablation_column(cfg, rows: list[dict]) -> None:
+    """Each final row's `ablation_cost_ratio`: its cost over its attractor-only twin's (same random seed);
+    empty where the learner explores no stiffness or is a twin itself."""
+    final = {(r["setting"], r["seed"]): r for r in rows if r["phase"] == "final"}
+    for r in rows:
+        r["ablation_cost_ratio"] = None
+        if r["phase"] != "final":
+            continue
+        twin = cfg.twin_of(r["setting"])
+        if twin is not None and (twin, r["seed"]) in final:
+            r["ablation_cost_ratio"] = r["cost"] / final[(twin, r["seed"])]["cost"]
+
+
 def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=None) -> dict:
+    add_ablation_column(cfg, rows)
     fields = list(rows[0].keys())
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -79,7 +101,8 @@ def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=Non
         wr.writerows(rows)
     with open(os.path.join(out, "config.json"), "w") as f:
         json.dump({"sweep": cfg.to_dict(), "effective_base": cfg.push_config().to_dict()}, f, indent=1)
-    table = _setting_table(cfg, rows)
+    full = _setting_table(cfg, rows)
+    table = [t for t in full if not t["ablation"]]  # ranked: the swept settings; the twins are their ablation
     best = min(table, key=lambda t: t["cost_mean"])
     robust = min(table, key=lambda t: t["cost_max"])
     rank_by_seed = []
@@ -95,9 +118,10 @@ def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=Non
         },
         "most_robust_worst_case": {"setting": robust["setting"], "swept": robust["swept"],
                                    "worst_seed_cost": robust["cost_max"], "cost_mean": robust["cost_mean"]},
-        "n_settings": len(table), "n_seeds": len(cfg.seed_list()), "n_learners": len(table) * len(cfg.seed_list()),
+        "n_settings": len(table), "n_seeds": len(cfg.seed_list()), "n_learners": len(cfg.learners()),
         "noise_axis": noise_axis(cfg.setting_list()),
         "settings": sorted(table, key=lambda t: t["cost_mean"]),
+        "ablation_settings": [t for t in full if t["ablation"]],
         "devices": devices,
         **({"physics_check": physics_check} if physics_check is not None else {}),
         "software": report.software(),
@@ -133,8 +157,9 @@ def plot(out, cfg, rows, table, axis: str) -> None:
     for t in table:
         by_setting[t["setting"]] = np.full((n, n_tells), np.nan)
     for r in rows:
-        by_setting[r["setting"]][seeds.index(r["seed"]), r["tell"] - 1] = r["cost"]
         rolls[r["tell"] - 1] = r["rollouts"]
+        if r["setting"] in by_setting:  # the attractor-only twins are not drawn
+            by_setting[r["setting"]][seeds.index(r["seed"]), r["tell"] - 1] = r["cost"]
     log_cost = _log_worthy([r["cost"] for r in rows])
     others = sorted({_others_label(t["values"], varying, axis) for t in table})
     colour = {o: f"C{i % 10}" for i, o in enumerate(others)}
@@ -198,11 +223,18 @@ def print_summary(summary: dict, out: str) -> None:
               f"worst random seed {rob['worst_seed_cost']:.4g}, rank per random seed {rob['rank_per_seed']}"
               if n > 1 else "(1 random seed: no spread)")
     print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "
-          f"{n} random seed{'s' if n != 1 else ''}) on {summary['devices']['n_devices']} "
+          f"{n} random seed{'s' if n != 1 else ''}"
+          + (f", plus {len(summary.get('ablation_settings', []))} attractor-only twin setting(s)"
+             if summary.get("ablation_settings") else "")
+          + f") on {summary['devices']['n_devices']} "
           f"{summary['devices']['backend']} device(s), {t['total_s']:.0f} s total")
     print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} {spread}, "
           f"improvement {b['improvement_mean']:.2f}x; window |v - v_target| {b['window_speed_err_initial']:.4f} -> "
           f"{b['window_speed_err_mean']:.4f} m/s; the box ends {b['box_dist_mean']:.3f} m from its goal on average, "
           f"{b['n_box_short']} learner(s) more than {BOX_SHORT} m short")
     r = summary["most_robust_worst_case"]
+    if b.get("ablation_cost_ratio") is not None:
+        print(f"best setting against its attractor-only twin (stiffness exploration off): final cost "
+              f"{b['ablation_cost_ratio']:.3f}x, window |v - v_target| {b['window_speed_err_mean']:.4f} vs "
+              f"{b['ablation_window_speed_err']:.4f} m/s")
     print(f"lowest worst-random-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")

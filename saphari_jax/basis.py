@@ -6,7 +6,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+
+from saphari_jax import _checks as chk
 
 
 class Basis(NamedTuple):
@@ -65,17 +66,18 @@ def make_basis(
       duration: s, movement duration (centers at 0 and `duration` inclusive).
       dt: s, control period; N = round(duration / dt) steps.
       variance: s^2, Sigma^T of every Gaussian (0.3 in the paper).
+      alpha_nu, tau: > 0, the canonical system's constants.
+
+    Raises:
+      TypeError, ValueError: a wrong argument (n_basis, duration and dt set shapes: concrete numbers).
     """
-    for name, v, ok, rng in (
-        ("n_basis", n_basis, isinstance(n_basis, (int, np.integer)) and n_basis >= 2, "an int >= 2"),
-        ("duration", duration, np.isfinite(duration) and duration > 0, "> 0 s"),
-        ("dt", dt, np.isfinite(dt) and 0 < dt <= duration, "in (0, duration] s"),
-        ("variance", variance, np.isfinite(variance) and variance > 0, "> 0 s^2"),
-        ("alpha_nu", alpha_nu, np.isfinite(alpha_nu) and alpha_nu > 0, "> 0"),
-        ("tau", tau, np.isfinite(tau) and tau > 0, "> 0"),
-    ):
-        if not ok:
-            raise ValueError(f"basis: {name}={v!r} out of range; allowed: {rng}")
+    where = "make_basis"
+    chk.integer(where, "n_basis", n_basis, 2)
+    chk.real(where, "duration", duration, 0.0, lo_open=True, unit="s", concrete=True)
+    chk.real(where, "dt", dt, 0.0, float(duration), lo_open=True, unit="s (at most the duration)", concrete=True)
+    chk.real(where, "variance", variance, 0.0, lo_open=True, unit="s^2")
+    chk.real(where, "alpha_nu", alpha_nu, 0.0, lo_open=True)
+    chk.real(where, "tau", tau, 0.0, lo_open=True)
     n = int(round(duration / dt))
     nu = canonical_phase(jnp.arange(n) * dt, alpha_nu, tau)
     t = phase_to_time(nu, alpha_nu, tau)

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saphari_jax import _checks as chk
 from saphari_jax.basis import Basis
 from saphari_jax.types import Action, Obs, Policy
 
@@ -79,36 +80,39 @@ def desired_path(basis: Basis, params: CDMPParams) -> tuple[jax.Array, jax.Array
     return x_d, k
 
 
+def check_param_shapes(where: str, params: CDMPParams, n_basis: int | None = None, m: int | None = None,
+                       name: str = "params") -> None:
+    """Static check of unperturbed parameters: float arrays theta_x (p, m), theta_p (p, m, m) of one
+    dtype and a real kappa_v (); raises TypeError or ValueError. Works on traced parameters."""
+    if not isinstance(params, CDMPParams):
+        chk.refuse(where, name, params, "a CDMPParams (saphari_jax.fit_cdmp(...))", TypeError)
+    shape = ("p" if n_basis is None else n_basis, "m" if m is None else m)
+    p_, m_ = chk.real_array(where, f"{name}.theta_x", params.theta_x, shape=shape, floating=True,
+                            what="an array of floats (p, m) in m")
+    if m_ < 1:
+        chk.refuse(where, f"{name}.theta_x", params.theta_x, "m >= 1 dimensions")
+    chk.real_array(where, f"{name}.theta_p", params.theta_p, shape=(p_, m_, m_), floating=True,
+                   what=f"an array of floats in N/m matching {name}.theta_x {(p_, m_)}")
+    if params.theta_p.dtype != params.theta_x.dtype:
+        chk.refuse(where, f"{name}.theta_p", params.theta_p, f"the dtype of {name}.theta_x, {params.theta_x.dtype}")
+    chk.real_array(where, f"{name}.kappa_v", params.kappa_v, shape=(), what="a real number (N s/m)")
+
+
 def validate_params(params: CDMPParams, n_basis: int | None = None, m: int | None = None,
                     psd_tol: float = 1e-6) -> None:
     """Host-side check of unperturbed parameters (p, m), (p, m, m); raises ValueError.
 
-    theta_p must be symmetric and positive-semidefinite per basis function, within a
-    relative tolerance `psd_tol` of its largest eigenvalue.
+    Shapes and dtypes as `check_param_shapes`; all entries finite, kappa_v >= 0, and
+    theta_p symmetric and positive-semidefinite per basis function, within a relative
+    tolerance `psd_tol` of its largest eigenvalue. TypeError if params is not a `CDMPParams`.
     """
+    check_param_shapes("validate_params", params, n_basis, m, name="CDMPParams")
+    if chk.any_traced(params):
+        raise TypeError("validate_params: params are traced; expected concrete arrays (it runs on the host)")
     tx, tp, kv = (np.asarray(a) for a in params)
     for name, a in (("theta_x", tx), ("theta_p", tp), ("kappa_v", kv)):
-        if not np.issubdtype(a.dtype, np.floating):
-            raise ValueError(f"CDMPParams.{name}: dtype {a.dtype} not allowed; use a float dtype")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"CDMPParams.{name}: contains NaN or inf; all entries must be finite")
-    if tx.ndim != 2:
-        raise ValueError(f"CDMPParams.theta_x: shape {tx.shape}, expected (p, m)")
-    p_, m_ = tx.shape
-    if (n_basis is not None and p_ != n_basis) or (m is not None and m_ != m):
-        raise ValueError(f"CDMPParams.theta_x: shape {tx.shape}, expected ({n_basis}, {m})")
-    if tp.shape != (p_, m_, m_):
-        raise ValueError(f"CDMPParams.theta_p: shape {tp.shape} does not match CDMPParams.theta_x "
-                         f"shape {tx.shape}; expected ({p_}, {m_}, {m_})")
-    if kv.shape != () or kv < 0:
-        raise ValueError(f"CDMPParams.kappa_v: {kv!r}; expected a scalar >= 0 N s/m")
-    scale = max(1.0, float(np.max(np.abs(tp))))
-    asym = np.max(np.abs(tp - np.swapaxes(tp, -1, -2)))
-    if asym > psd_tol * scale:
-        raise ValueError(f"CDMPParams.theta_p: not symmetric (max |K - K^T| = {asym:.3g}); "
-                         "each stiffness matrix must be symmetric")
-    lam = np.linalg.eigvalsh(0.5 * (tp + np.swapaxes(tp, -1, -2)))
-    if lam.min() < -psd_tol * scale:
-        j = int(np.argmin(lam.min(axis=-1)))
-        raise ValueError(f"CDMPParams.theta_p[{j}]: smallest eigenvalue {lam.min():.4g} < 0; "
-                         "stiffness must be positive-semidefinite (eigenvalues >= 0 N/m)")
+            raise ValueError(f"CDMPParams.{name}: contains NaN or inf; expected finite entries")
+    if kv < 0:
+        raise ValueError(f"CDMPParams.kappa_v: {chk.describe(params.kappa_v)}; expected a scalar >= 0 N s/m")
+    chk.psd("CDMPParams.theta_p", tp, psd_tol)

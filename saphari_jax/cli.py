@@ -10,8 +10,7 @@ import argparse
 import os
 import sys
 
-from benchmarks import bench
-from experiments import modulation, push, sweep, toy
+from experiments import bench, modulation, push, render, sweep, toy
 
 # subcommand -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS = {
@@ -19,6 +18,7 @@ COMMANDS = {
     "push": (push, "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
     "modulation": (modulation, "DS modulation and the optimal modulated velocity (Fig. 1)"),
     "sweep": (sweep, "sweeps of exploration noise etc.: whole learners side by side, sharded"),
+    "render": (render, "render push.mp4 from a finished push run's checkpoint, without learning again"),
     "bench": (bench, "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
 }
 
@@ -62,9 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (mod, help_) in COMMANDS.items():
         mod.add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
-    args = parser.parse_args(argv)
-    _enable_compilation_cache()
-    return int(COMMANDS[args.command][0].main(args) or 0)
+    try:
+        args = parser.parse_args(argv)
+        _enable_compilation_cache()
+        return int(COMMANDS[args.command][0].main(args) or 0)
+    except KeyboardInterrupt:  # outside a command's own handling (parsing, start-up)
+        print("saphari-jax: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

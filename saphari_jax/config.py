@@ -5,6 +5,11 @@ that one declaration come its default, its check (`check`), its command-line fla
 (`add_flags`: ``--xi-x`` for field ``xi_x``) and its reading from JSON (`from_dict`).
 Checks run on the host before anything is built or compiled; a refusal is an `InputError`
 whose message is one line naming the field, the value and the allowed range.
+
+On the command line every flag of a config field is given at most once: a list flag
+takes all its values after one flag (``--seeds 0 1 2``), and a repeated flag
+(``--seeds 0 --seeds 1``, or ``--rollouts`` beside ``--total-rollouts``) is refused in one
+line, never silently replaced or appended.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import dataclasses
 import math
 from typing import Any
 
+MAX_LEARNERS = 4096  # most values of a list of ints (seeds: one learner each) and learners of one run
 KINDS = ("real", "int", "bool", "str", "ints", "reals", "object")  # what a field holds: a finite number,
 # an integer, true/false, a string, a list of distinct integers, a list of `size` finite numbers, an object
 
@@ -58,7 +64,8 @@ class Setting:
             return f"a finite number {'>' if self.lo_open else '>='} {_num(self.lo)}{unit}"
         lo = "-inf" if self.lo is None else _num(self.lo)
         hi = "inf" if self.hi is None else _num(self.hi)
-        what = {"real": "a number", "int": "an int", "ints": "a non-empty list of distinct ints", "reals": ""}[self.kind]
+        what = {"real": "a number", "int": "an int", "reals": "",
+                "ints": f"a non-empty list of at most {MAX_LEARNERS} distinct ints"}[self.kind]
         if self.kind == "ints":
             return f"{what} in [{lo}, {hi}]"
         if self.kind == "reals":
@@ -80,8 +87,8 @@ class Setting:
         if self.kind == "object":
             return isinstance(v, dict)
         if self.kind == "ints":
-            return (isinstance(v, (list, tuple)) and len(v) > 0 and all(self._in(s, is_int) for s in v)
-                    and len(set(v)) == len(v))
+            return (isinstance(v, (list, tuple)) and 0 < len(v) <= MAX_LEARNERS
+                    and all(self._in(s, is_int) for s in v) and len(set(v)) == len(v))
         return self._in(v, is_int if self.kind == "int" else is_real)
 
     def _in(self, v, typed) -> bool:
@@ -172,11 +179,23 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
 
 
+class Once(argparse.Action):
+    """Stores a flag's value; a second occurrence of the flag (or of an alias) is refused."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if getattr(namespace, self.dest, None) is not None:
+            names = " / ".join(self.option_strings)
+            raise argparse.ArgumentError(self, f"given twice; give {names} once"
+                                         + (" with all its values" if self.nargs not in (None, "?") else ""))
+        setattr(namespace, self.dest, values)
+
+
 def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(), dest_prefix: str = "") -> None:
     """One flag per declared field of `cls` (``--xi-x`` for ``xi_x``), default None (not given).
 
     With `axes`, fields whose `Setting.sweep` is set take one or more values (a sweep axis).
     `dest_prefix` keeps the flags of a nested config apart in the namespace (`given`).
+    Each flag may be given once (`Once`): ``--seeds 0 1`` and not ``--seeds 0 --seeds 1``.
     """
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
     for name, s in settings(cls).items():
@@ -188,7 +207,7 @@ def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(),
         default = defaults[name]
         shown = list(default) if isinstance(default, tuple) else default
         extra = "; one or more values, a sweep axis" if axes and s.sweep else ""
-        parser.add_argument(flag_name(name), *s.aliases, dest=dest_prefix + name, type=typ, nargs=nargs,
+        parser.add_argument(flag_name(name), *s.aliases, action=Once, dest=dest_prefix + name, type=typ, nargs=nargs,
                             choices=list(s.choices) or None, metavar=None if s.choices else "V",
                             help=f"{s.help} (default {shown}; allowed: {s.allowed()}{extra})")
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saphari_jax import _checks as chk
 from saphari_jax.types import Action, Cost, Obs
 
 
@@ -86,17 +87,45 @@ def pushing_weights(x_goal, v_target=(0.0, 0.1, 0.0), w_acc=1e3, w_gain=5.0, w_e
                     x_obj_goal=None, t_window=(0.0, np.inf), target="window") -> PushingWeights:
     """The paper's weights (Sec. 2.4) as arrays, plus the optional box term (module docstring).
 
-    x_obj_goal defaults to x_goal (only used when w_obj > 0). t_window: s, the planned
-    movement (`planned_window`); target: "window" or "short_of_goal" (module docstring).
+    x_goal, v_target, x_obj_goal: (3,); weights: finite and >= 0 (arrays of shapes that
+    broadcast together are a sweep). x_obj_goal defaults to x_goal (only used when w_obj > 0).
+    t_window: s, the planned movement [t_on, t_off] with t_on <= t_off (`planned_window`;
+    t_off may be inf); target: "window" or "short_of_goal" (module docstring). Values are
+    checked where concrete; TypeError or ValueError for a wrong argument.
     """
-    if target not in TARGETS:
-        raise ValueError(f"pushing_weights: target={target!r}; allowed: {TARGETS}")
+    _check_weights(x_goal, v_target, dict(w_acc=w_acc, w_gain=w_gain, w_ext=w_ext, w_vel=w_vel, w_move=w_move,
+                                          w_goal=w_goal, w_obj=w_obj), dtype, x_obj_goal, t_window, target)
     a = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
     m = len(x_goal)
     x_obj_goal = x_goal if x_obj_goal is None else x_obj_goal
     return PushingWeights(a(w_acc), a(w_gain), a(w_ext), a(w_vel), a(w_move), a(w_goal),
                           a(v_target), a(x_goal), jnp.zeros((m, m), dtype=dtype), a(w_obj), a(x_obj_goal),
                           a(t_window), a(1.0 if target == "short_of_goal" else 0.0))
+
+
+def _check_weights(x_goal, v_target, weights, dtype, x_obj_goal, t_window, target) -> None:
+    """`pushing_weights`'s argument checks."""
+    where = "pushing_weights"
+    chk.choice(where, "target", target, TARGETS)
+    chk.float_dtype(where, "dtype", dtype)
+    for name, v, what in (("x_goal", x_goal, "a goal position in m"),
+                          ("v_target", v_target, "a target velocity in m/s (x_goal's dimension)"),
+                          ("x_obj_goal", x_obj_goal, "None or a box goal in m")):
+        if v is None and name == "x_obj_goal":
+            continue
+        chk.real_array(where, name, v, shape=(3,), what=what)
+        chk.real_values(where, name, v, unit="m/s" if name == "v_target" else "m", dtype=dtype)
+    shapes = {name: chk.real_values(where, name, v, 0.0, dtype=dtype) for name, v in weights.items()}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        text = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        raise ValueError(f"{where}: shapes {text} do not broadcast; expected scalars or arrays of one shape") from None
+    window = "[t_on, t_off] in s with t_on finite, t_on <= t_off (t_off may be inf)"
+    chk.real_array(where, "t_window", t_window, shape=(2,), what=window)
+    w = chk.values(t_window)
+    if w is not None and not (np.isfinite(w[0]) and not np.isnan(w[1]) and w[0] <= w[1]):
+        chk.refuse(where, "t_window", t_window, window)
 
 
 def in_window(w: PushingWeights, t: jax.Array) -> jax.Array:

@@ -37,10 +37,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from saphari_jax import _checks as chk
 from saphari_jax.basis import Basis
-from saphari_jax.cdmp import CDMPParams, validate_params
+from saphari_jax.cdmp import CDMPParams, check_param_shapes, validate_params
 from saphari_jax.costs import path_cost
-from saphari_jax.noise import NOISE_MODELS, psd_project, sample_p, sample_x
+from saphari_jax.noise import NOISE_MODELS, _sample_p, psd_project, sample_x
 
 
 class CPI2Hyper(NamedTuple):
@@ -52,8 +53,39 @@ class CPI2Hyper(NamedTuple):
     h_lambda: jax.Array  # () sensitivity regulation constant h_lambda of eq. (17)
 
 
+# name -> (lo, hi, lo_open, hi_open, unit) of each `CPI2Hyper` field; 0 turns exploration off
+HYPER_RANGES = {
+    "xi_x": (0.0, None, False, False, "m"),
+    "p_factor": (0.0, None, False, False, ""),
+    "decay": (0.0, 1.0, True, False, ""),
+    "h_lambda": (0.0, None, True, False, ""),
+}
+
+
+def _check_hyper(where: str, fields: dict, dtype=None, scalar: bool = False, prefix: str = "") -> None:
+    """Dtypes, ranges (where concrete) and shapes of the hyperparameters; scalar: each of shape ()."""
+    shapes = {}
+    for name, v in fields.items():
+        lo, hi, lo_open, hi_open, unit = HYPER_RANGES[name]
+        shapes[prefix + name] = chk.real_values(where, prefix + name, v, lo, hi, lo_open, hi_open, unit,
+                                                dtype=dtype, shape=() if scalar else None)
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        text = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        raise ValueError(f"{where}: shapes {text} do not broadcast; expected scalars or arrays of one "
+                         "shape (one entry per learner of a sweep)") from None
+
+
 def hyper(xi_x=0.01, p_factor=0.02, decay=0.99, h_lambda=10.0, dtype=None) -> CPI2Hyper:
-    """Builds `CPI2Hyper` from numbers (the paper's values by default; h_lambda = 10 as in PI2)."""
+    """Builds `CPI2Hyper` from numbers or arrays (the paper's values by default; h_lambda = 10 as in PI2).
+
+    Ranges: xi_x >= 0 m and p_factor >= 0 (0 turns that exploration off), decay in (0, 1],
+    h_lambda > 0. Arrays (a sweep to vmap over) must broadcast to one shape; traced values
+    are checked by shape and dtype only. dtype: None or a float dtype.
+    """
+    chk.float_dtype("hyper", "dtype", dtype)
+    _check_hyper("hyper", dict(xi_x=xi_x, p_factor=p_factor, decay=decay, h_lambda=h_lambda), dtype)
     a = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
     return CPI2Hyper(a(xi_x), a(p_factor), a(decay), a(h_lambda))
 
@@ -149,21 +181,13 @@ def parameter_update(prob, eps_x, eps_p, w):
 
 
 def validate_hyper(h: CPI2Hyper) -> None:
-    """Host-side range check of `CPI2Hyper` values (scalars or arrays); raises ValueError."""
-    rules = {
-        "xi_x": (lambda v: v >= 0, ">= 0 m"),
-        "p_factor": (lambda v: v >= 0, ">= 0"),
-        "decay": (lambda v: (v > 0) & (v <= 1), "in (0, 1]"),
-        "h_lambda": (lambda v: v > 0, "> 0"),
-    }
-    for name, (ok, allowed) in rules.items():
-        v = np.asarray(getattr(h, name))
-        if not np.all(np.isfinite(v)) or not np.all(ok(v)):
-            raise ValueError(f"CPI2Hyper.{name}={v!r} out of range; allowed: {allowed}")
+    """Host-side check of `CPI2Hyper` values (scalars or arrays): ranges as `hyper`'s; raises ValueError.
 
-
-def _is_concrete(tree) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+    TypeError if h is not a `CPI2Hyper`; traced fields are checked by dtype only.
+    """
+    if not isinstance(h, CPI2Hyper):
+        chk.refuse("validate_hyper", "h", h, "a CPI2Hyper (saphari_jax.hyper(...))", TypeError)
+    _check_hyper("CPI2Hyper", h._asdict())
 
 
 def cpi2(
@@ -186,13 +210,7 @@ def cpi2(
       optimizer: optax transformation applied to delta theta; identity by default.
       fixed_ends: no noise on, and no update of, the first and last basis functions.
     """
-    if not isinstance(n_rollouts, (int, np.integer)) or n_rollouts < 2:
-        raise ValueError(f"cpi2: n_rollouts (K)={n_rollouts!r}; allowed: an int >= 2")
-    if not isinstance(n_reuse, (int, np.integer)) or not 0 <= n_reuse <= n_rollouts // 2:
-        raise ValueError(f"cpi2: n_reuse (sigma)={n_reuse!r}; allowed: an int in [0, K/2 = "
-                         f"{n_rollouts // 2}] (K < sigma or K < 2 sigma is not supported)")
-    if noise_model not in NOISE_MODELS:
-        raise ValueError(f"cpi2: noise_model={noise_model!r}; allowed: {NOISE_MODELS}")
+    _check_builder(basis, n_rollouts, n_reuse, noise_model, per_step_noise, optimizer, fixed_ends)
     tx = optimizer if optimizer is not None else optax.identity()
     identity_tx = optimizer is None
     n_steps, p = basis.psi.shape
@@ -204,10 +222,19 @@ def cpi2(
         mask = mask.at[jnp.array([0, p - 1])].set(0.0)
 
     def init(theta: CDMPParams, hyp: CPI2Hyper | None = None) -> CPI2State:
+        """The learner's state at theta (p, m), (p, m, m), () with hyperparameters hyp (default `hyper()`).
+
+        Shapes and dtypes are checked at trace time; values where concrete (theta: finite,
+        symmetric PSD stiffness; hyp: `hyper`'s ranges). Each hyp field is a scalar: vmap
+        init over a stacked `CPI2Hyper` for a sweep.
+        """
+        check_param_shapes("CPI2.init", theta, n_basis=p, name="theta")
+        if hyp is not None and not isinstance(hyp, CPI2Hyper):
+            chk.refuse("CPI2.init", "hyp", hyp, "a CPI2Hyper (saphari_jax.hyper(...)) or None", TypeError)
         hyp = hyper(dtype=theta.theta_x.dtype) if hyp is None else hyp
-        if _is_concrete((theta, hyp)):
+        _check_hyper("CPI2.init", hyp._asdict(), scalar=True, prefix="hyp.")
+        if not chk.any_traced(theta):
             validate_params(theta, n_basis=p)
-            validate_hyper(hyp)
         # exact symmetry from here on (validation tolerates rounding-level asymmetry)
         theta = theta._replace(theta_p=0.5 * (theta.theta_p + jnp.swapaxes(theta.theta_p, -1, -2)))
         m = theta.theta_x.shape[-1]
@@ -239,7 +266,7 @@ def cpi2(
             kx, kp = jax.random.split(k)
             ex = sample_x(kx, (n_time,) + th.theta_x.shape, xi, th.theta_x.dtype)
             ex = ex * mask[None, :, None]
-            ep = sample_p(kp, th.theta_p, std_p, noise_model, n_time)  # masked through std_p
+            ep = _sample_p(kp, th.theta_p, std_p, noise_model, n_time)  # masked through std_p
             return th.theta_x[None] + ex, th.theta_p[None] + ep
 
         tx_, tp_ = jax.vmap(one)(jax.random.split(key, n_new))
@@ -255,6 +282,9 @@ def cpi2(
           q: (K - sigma, N) state costs, ctrl: (K - sigma, N) control costs,
           phi: (K - sigma,) terminal costs (inf / NaN mark a failed rollout).
         """
+        for name, v, shape in (("q", q, (n_new, n_steps)), ("ctrl", ctrl, (n_new, n_steps)), ("phi", phi, (n_new,))):
+            chk.real_array("CPI2.tell", name, v, shape=shape, floating=True,
+                           what=f"K - sigma = {n_new} rollouts' costs")
         th, buf = state.theta, state.buffer
         all_x = jnp.concatenate([buf.theta_x, params.theta_x])
         all_p = jnp.concatenate([buf.theta_p, params.theta_p])
@@ -297,3 +327,22 @@ def cpi2(
         return new_state, info
 
     return CPI2(init=init, ask=ask, tell=tell, n_new=n_new, n_rollouts=n_rollouts, n_reuse=n_reuse)
+
+
+def _check_builder(basis, n_rollouts, n_reuse, noise_model, per_step_noise, optimizer, fixed_ends) -> None:
+    """`cpi2`'s argument checks."""
+    if not isinstance(basis, Basis):
+        chk.refuse("cpi2", "basis", basis, "a Basis (saphari_jax.make_basis(...))", TypeError)
+    shp = chk.real_array("cpi2", "basis.psi", basis.psi, shape=("N", "p"), floating=True)
+    if shp[0] < 1 or shp[1] < 2:
+        chk.refuse("cpi2", "basis.psi", basis.psi, "N >= 1 steps of p >= 2 basis functions")
+    chk.real_array("cpi2", "basis.h", basis.h, shape=shp, floating=True)
+    k = chk.integer("cpi2", "n_rollouts", n_rollouts, 2, what="an int >= 2 (K, rollouts per update)")
+    chk.integer("cpi2", "n_reuse", n_reuse, 0, k // 2,
+                what=f"an int in [0, K/2 = {k // 2}] (sigma, rollouts reused; K < 2 sigma is not supported)")
+    chk.choice("cpi2", "noise_model", noise_model, NOISE_MODELS)
+    chk.boolean("cpi2", "per_step_noise", per_step_noise)
+    chk.boolean("cpi2", "fixed_ends", fixed_ends)
+    if optimizer is not None and not (callable(getattr(optimizer, "init", None))
+                                      and callable(getattr(optimizer, "update", None))):
+        chk.refuse("cpi2", "optimizer", optimizer, "None or an optax.GradientTransformation", TypeError)

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saphari_jax import _checks as chk
 from saphari_jax.basis import Basis
 from saphari_jax.cdmp import CDMPParams
 
@@ -47,11 +48,11 @@ def synthetic_demos(
 
     Returns:
       (D, N, m) positions in m.
+
+    Raises:
+      TypeError, ValueError: a wrong argument (shapes and dtypes always; values where concrete).
     """
-    if n_demos < 1:
-        raise ValueError(f"synthetic_demos: n_demos={n_demos}; allowed: >= 1")
-    if not (t_move > 0 and t_start >= 0):
-        raise ValueError(f"synthetic_demos: t_move={t_move} must be > 0 s, t_start={t_start} >= 0 s")
+    _check_demo_args(key, t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std, tremor_std)
     x_start = jnp.asarray(x_start)
     x_goal = jnp.asarray(x_goal)
     m = x_start.shape[0]
@@ -75,6 +76,29 @@ def synthetic_demos(
         return path + lateral + bell[:, None] * tremor
 
     return jax.jit(jax.vmap(one))(jax.random.split(key, n_demos))  # jit: eager dispatch is slow
+
+
+def _check_demo_args(key, t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std,
+                     tremor_std) -> None:
+    """`synthetic_demos`'s argument checks."""
+    where = "synthetic_demos"
+    chk.prng_key(where, "key", key)
+    n = chk.real_array(where, "t", t, shape=("N",), what="sample times (N,) in s")[0]
+    if n < 1:
+        chk.refuse(where, "t", t, "N >= 1 sample times in s")
+    chk.real_values(where, "t", t, unit="s")
+    xs = chk.real_array(where, "x_start", x_start, shape=("m",), what="a position (m,) in m")
+    if xs[0] < 1:
+        chk.refuse(where, "x_start", x_start, "a position (m,) in m with m >= 1")
+    chk.real_array(where, "x_goal", x_goal, shape=xs, what=f"a position matching x_start {xs} in m")
+    chk.real_values(where, "x_start", x_start, unit="m")
+    chk.real_values(where, "x_goal", x_goal, unit="m")
+    chk.integer(where, "n_demos", n_demos, 1)
+    chk.real(where, "t_start", t_start, 0.0, unit="s")
+    chk.real(where, "t_move", t_move, 0.0, lo_open=True, unit="s")
+    chk.real(where, "timing_jitter", timing_jitter, 0.0)
+    chk.real(where, "lateral_std", lateral_std, 0.0, unit="m")
+    chk.real(where, "tremor_std", tremor_std, 0.0, unit="m")
 
 
 def fit_cdmp(
@@ -106,19 +130,14 @@ def fit_cdmp(
 
     Returns:
       `CDMPParams` with theta_x (p, m), theta_p (p, m, m).
+
+    Raises:
+      TypeError, ValueError: a wrong argument. fit_cdmp runs on the host (NumPy): demos
+        must be concrete, not traced.
     """
-    demos = np.asarray(demos, dtype=np.float64)
-    if demos.ndim == 2:
-        demos = demos[None]
+    demos = _check_fit_args(demos, basis, kappa_init, kappa_range, kappa_v, ridge, cov_reg)
     n = basis.h.shape[0]
-    if demos.ndim != 3 or demos.shape[1] != n:
-        raise ValueError(f"fit_cdmp: demos shape {demos.shape}, expected (D, N={n}, m)")
-    if not np.all(np.isfinite(demos)):
-        raise ValueError("fit_cdmp: demos contain NaN or inf; every sample must be finite")
     kmin, kmax = kappa_range
-    if not (0 <= kmin <= kmax) or kappa_init < 0 or kappa_v < 0:
-        raise ValueError(f"fit_cdmp: kappa_range={kappa_range} must satisfy 0 <= min <= max; "
-                         f"kappa_init={kappa_init} and kappa_v={kappa_v} must be >= 0")
     d, _, m = demos.shape
     h = np.asarray(basis.h, dtype=np.float64)
     p = h.shape[1]
@@ -148,3 +167,36 @@ def fit_cdmp(
         theta_p=jnp.asarray(theta_p, dtype=dtype),
         kappa_v=jnp.asarray(kappa_v, dtype=dtype),
     )
+
+
+def _check_fit_args(demos, basis, kappa_init, kappa_range, kappa_v, ridge, cov_reg) -> np.ndarray:
+    """`fit_cdmp`'s argument checks; returns demos as a float64 (D, N, m) array."""
+    where = "fit_cdmp"
+    if not isinstance(basis, Basis):
+        chk.refuse(where, "basis", basis, "a Basis (saphari_jax.make_basis(...))", TypeError)
+    n = chk.real_array(where, "basis.h", basis.h, shape=("N", "p"), floating=True)[0]
+    if chk.any_traced(demos):
+        chk.refuse(where, "demos", demos, "a concrete array (fit_cdmp runs on the host, not under jit)", TypeError)
+    shp = chk.real_array(where, "demos", demos, what=f"positions (D, N={n}, m) or (N={n}, m) in m")
+    if len(shp) not in (2, 3) or shp[-2] != n or shp[-1] < 1 or (len(shp) == 3 and shp[0] < 1):
+        chk.refuse(where, "demos", demos, f"shape (D, N={n}, m) or (N={n}, m) with D, m >= 1, sampled at basis.t")
+    a = np.asarray(demos, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        chk.refuse(where, "demos", demos, "finite positions in m (no NaN or inf)")
+    chk.real(where, "kappa_init", kappa_init, 0.0, unit="N/m")
+    chk.real(where, "kappa_v", kappa_v, 0.0, unit="N s/m")
+    chk.real(where, "ridge", ridge, 0.0)
+    chk.real(where, "cov_reg", cov_reg, 0.0, unit="m^2")
+    pair = "a pair (kappa_min, kappa_max) of finite numbers with 0 <= min <= max, N/m"
+    if isinstance(kappa_range, (str, bytes)) or not hasattr(kappa_range, "__len__"):
+        chk.refuse(where, "kappa_range", kappa_range, pair, TypeError)
+    if len(kappa_range) != 2:
+        chk.refuse(where, "kappa_range", kappa_range, pair)
+    for v in kappa_range:
+        try:
+            chk.real(where, "kappa_range", v, 0.0)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"{where}: kappa_range={chk.describe(kappa_range)}; expected {pair}") from None
+    if not kappa_range[0] <= kappa_range[1]:
+        chk.refuse(where, "kappa_range", kappa_range, pair)
+    return a if a.ndim == 3 else a[None]

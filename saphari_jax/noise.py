@@ -22,6 +22,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from saphari_jax import _checks as chk
+
 NOISE_MODELS = ("psd", "sym_proj")
 
 
@@ -51,7 +53,28 @@ def sample_p(key: jax.Array, theta_p: jax.Array, std: jax.Array, model: str, n_t
 
     Returns:
       (T, p, m, m) N/m symmetric perturbations with theta_p + eps PSD.
+
+    Raises:
+      TypeError, ValueError: a wrong argument; shapes and dtypes are checked at trace time,
+        and theta_p (symmetric PSD) and std (finite, >= 0) where they are concrete.
     """
+    where = "sample_p"
+    chk.prng_key(where, "key", key)
+    shp = chk.real_array(where, "theta_p", theta_p, shape=("p", "m", "m"), floating=True,
+                         what="an array of floats (p, m, m) in N/m")
+    if shp[1] != shp[2]:
+        chk.refuse(where, "theta_p", theta_p, "square stiffness matrices (p, m, m)")
+    chk.real_array(where, "std", std, shape=(shp[0],), what="standard deviations in N/m, one per basis of theta_p")
+    chk.real_values(where, "std", std, 0.0, unit="N/m")
+    chk.choice(where, "model", model, NOISE_MODELS)
+    chk.integer(where, "n_time", n_time, 1, what="an int >= 1 (T: 1, or N to redraw each step)")
+    if not chk.is_traced(theta_p):
+        chk.psd("sample_p: theta_p", theta_p)
+    return _sample_p(key, theta_p, std, model, n_time)
+
+
+def _sample_p(key, theta_p, std, model, n_time):
+    """`sample_p` without its argument checks (the learner's hot path)."""
     p, m, _ = theta_p.shape
     g = jax.random.normal(key, (n_time, p, m, m), dtype=theta_p.dtype)
     s = std[None, :, None, None]

@@ -7,7 +7,9 @@ JOBS.json maps a name to an argv (after `saphari-jax`). Each runs as
 value or its `SystemExit` code, and an exception that escapes is written to its stderr as
 the traceback a user would see (exit 1). One start and one import of JAX serve every
 command line, so `tests/test_inputs.py` checks dozens of refusals in seconds; the few it
-runs as separate processes cover what a fresh start prints.
+runs as separate processes cover what a fresh start prints. A results folder a command
+line still holds when it returns (`experiments.inputs.hold_folder`) is a leak: it is named
+on that command line's stderr and released, so the next one starts clean.
 """
 
 import contextlib
@@ -18,6 +20,8 @@ import traceback
 
 
 def run_one(main, argv) -> dict:
+    from experiments import inputs
+
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
@@ -29,6 +33,10 @@ def run_one(main, argv) -> dict:
         except BaseException:  # noqa: BLE001 (what the user would see)
             traceback.print_exc()
             rc = 1
+        leaked = sorted(inputs._HELD)
+        if leaked:
+            print(f"cli_driver: folders still held after the command line: {leaked}", file=sys.stderr)
+            inputs._release_all()
     return {"returncode": int(rc or 0), "stdout": out.getvalue(), "stderr": err.getvalue()}
 
 

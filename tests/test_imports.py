@@ -67,3 +67,33 @@ def test_import_is_light():
             "assert saphari_jax.engine.rollout.__name__ == 'saphari_jax.engine.rollout'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_envs_take_the_shared_types_from_types():
+    """The envs import Action, Cost, Env, ... from `saphari_jax.types`, where they live, not from the engine."""
+    import saphari_jax.types as types
+
+    shared = {n for n, v in vars(types).items() if isinstance(v, type) and v.__module__ == types.__name__}
+    bad = []
+    for path in (PKG / "envs").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("saphari_jax.engine"):
+                bad += [f"{path.relative_to(PKG)}: {a.name}" for a in node.names if a.name in shared]
+    assert not bad, bad
+
+
+def test_installed_packages_leave_out_benchmarks():
+    """pyproject's package list (as setuptools finds it) holds saphari_jax and experiments, no
+    top-level `benchmarks`; neither the package nor the experiments import it."""
+    import tomllib
+
+    from setuptools import find_namespace_packages
+
+    root = PKG.parent
+    find = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    found = find_namespace_packages(where=str(root), include=find["include"], exclude=find.get("exclude", ()))
+    tops = {p.split(".")[0] for p in found}
+    assert tops == {"saphari_jax", "experiments"}, sorted(tops)
+    uses = [f"{p.relative_to(root)}: {i}" for p in [*PKG.rglob("*.py"), *(root / "experiments").rglob("*.py")]
+            for i in _imports(p) if i == "benchmarks" or i.startswith("benchmarks.")]
+    assert not uses, uses

@@ -8,16 +8,23 @@ a process of their own, so what a fresh start prints is checked too; the others 
 after another in one process (`tests/cli_driver.py`), which saves a Python start and a JAX
 import per case.
 The checkpoint cases start from a copy of one finished tiny run on the native backend
-(the module fixture, about 10 s); every other case stops before anything is built.
+(the module fixture, about 10 s); every other case stops before anything is built, but
+the one whose edited checkpoint is refused when its learners are loaded.
+The tests after the table cover what a refusal cannot: the folder lock between live
+processes (two runs started together, a lock left by a dead run), Ctrl-C, and which
+temporary files a run deletes.
 """
 
 import json
 import os
 import re
 import shutil
+import signal
+import socket
 import struct
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -124,6 +131,44 @@ def _foreign_checkpoint(out: Path, done: Path) -> None:
     (out / "checkpoint.npz").write_text("not a checkpoint\n")
 
 
+def _first_update_only(arrays, meta):
+    """The finished run as its checkpoint after update 1 of 2 (an unfinished run)."""
+    meta["rows"] = meta["rows"][:len(meta["rows"]) // meta["n_done"]]
+    meta["n_done"] = 1
+
+
+def _edited_xi_x(arrays, meta):
+    """An unfinished checkpoint whose first learner was given another xi_x (by hand)."""
+    _first_update_only(arrays, meta)
+    arrays[".hyper.xi_x"] = arrays[".hyper.xi_x"].copy()
+    arrays[".hyper.xi_x"][0] = 0.9
+
+
+def _locked(holder):
+    """A folder holding the lock file of `holder` (a dict written as JSON, or a str written as is)."""
+    def setup(out: Path, done: Path) -> None:
+        out.mkdir()
+        text = holder if isinstance(holder, str) else json.dumps(holder)
+        (out / ".saphari-lock.json").write_text(text)
+    return setup
+
+
+# a live process on this host (the test's own) and a run on another host: neither is taken over
+LIVE_HOLDER = {"host": socket.gethostname(), "pid": os.getpid(), "since": "2030-01-01T00:00:00+00:00"}
+OTHER_HOST = {"host": "elsewhere.example", "pid": 4242, "since": "2030-01-02T03:04:05+00:00"}
+
+
+def _a_folder_named(name):
+    def setup(out: Path, done: Path) -> None:
+        (out / name).mkdir(parents=True)
+    return setup
+
+
+def _fifo(out: Path, done: Path) -> None:
+    out.mkdir()
+    os.mkfifo(out / "cfg.fifo")
+
+
 class Case(NamedTuple):
     id: str
     argv: list  # after `saphari-jax`; "{out}", "{cfg}", "{tiny}", "{sweep}" are filled in
@@ -189,16 +234,74 @@ CASES = [
          setup=_outputs_only("metrics.json")),
     Case("outputs-without-checkpoint-resume", PUSH_TINY + ["--resume"], r"no checkpoint to resume",
          setup=_outputs_only("updates.csv", "velocity.png")),
-    Case("finished-without-resume", PUSH_TINY, r"already holds this run's checkpoint .*--resume", setup=_copy_finished),
-    Case("another-runs-checkpoint", PUSH_TINY + ["--resume", "--rollouts", "20"], r"checkpoint of another run",
-         setup=_copy_finished),
+    Case("finished-without-resume", PUSH_TINY, r"holds this run, finished \(2 updates\); pass --resume to print its "
+         r"results", setup=_copy_finished),
+    # the fields that differ where the checkpoint records its config (`inputs.run_meta`), never a hash
+    Case("another-runs-checkpoint", PUSH_TINY + ["--resume", "--rollouts", "20"],
+         r"holds (another run \(finished\) with total_rollouts=10; this one has total_rollouts=20|the checkpoint "
+         r"of another run( \(finished\))?)", setup=_copy_finished),
     Case("flipped-byte", PUSH_TINY + ["--resume"], r"checkpoint .* is damaged", setup=_flip_byte),
     Case("truncated-checkpoint", PUSH_TINY + ["--resume"], r"checkpoint .* is damaged", setup=_truncate),
     Case("foreign-checkpoint", PUSH_TINY + ["--resume"], r"is damaged or not a checkpoint", setup=_foreign_checkpoint),
     Case("nan-theta", PUSH_TINY + ["--resume"], r"\.theta\.theta_x holds 1 non-finite value",
          setup=lambda out, done: _rewrite_checkpoint(out, done, _nan_theta)),
-    Case("cut-rows", PUSH_TINY + ["--resume"], r"1 rows for 2 updates of 1 learner",
+    Case("cut-rows", PUSH_TINY + ["--resume"], r"\d+ rows for 2 updates of \d+ learner",
          setup=lambda out, done: _rewrite_checkpoint(out, done, _cut_rows)),
+    Case("unfinished-without-resume", PUSH_TINY, r"holds this run, unfinished \(1 of 2 updates done\); --resume "
+         r"continues it", setup=lambda out, done: _rewrite_checkpoint(out, done, _first_update_only)),
+    Case("edited-hyper", PUSH_TINY + ["--resume"], r"learner 0 \(.*seed 0\) learned with xi_x = 0.9, but this run's "
+         r"config gives xi_x = 0.04", setup=lambda out, done: _rewrite_checkpoint(out, done, _edited_xi_x)),
+    Case("checkpoint-is-a-folder", PUSH_TINY + ["--resume"], r"checkpoint.npz is not a file",
+         setup=_a_folder_named("checkpoint.npz")),
+    Case("checkpoint-is-a-folder-overwrite", PUSH_TINY + ["--overwrite"], r"checkpoint.npz is not a file",
+         setup=_a_folder_named("checkpoint.npz")),
+    Case("output-is-a-folder", PUSH_TINY + ["--overwrite"], r"metrics.json is a folder where the run writes a file",
+         setup=_a_folder_named("metrics.json")),
+    Case("out-under-proc", ["push", "--out", "/proc/saphari-out", "--config", "{tiny}"], r"lies under /proc"),
+    Case("out-under-sys", ["push", "--out", "/sys/saphari-out", "--config", "{tiny}"], r"lies under /sys"),
+    Case("out-under-dev", ["push", "--out", "/dev/saphari-out", "--config", "{tiny}"], r"lies under /dev"),
+    Case("out-proc-itself", ["push", "--out", "/proc", "--config", "{tiny}"], r"--out '/proc' lies under /proc"),
+    # push: a folder another run holds
+    Case("held-by-live-run", PUSH_TINY, r"is held by another run \(pid \d+ on host .*, since 2030-01-01T00:00:00"
+         r"\+00:00\); wait for it to end or choose another --out$", setup=_locked(LIVE_HOLDER)),
+    Case("held-by-other-host", PUSH_TINY, r"held by another run \(pid 4242 on host elsewhere.example, since "
+         r"2030-01-02T03:04:05\+00:00\).*once that run is gone, remove .*\.saphari-lock\.json",
+         setup=_locked(OTHER_HOST)),
+    Case("held-with-resume", PUSH_TINY + ["--resume"], r"is held by another run", setup=_locked(LIVE_HOLDER)),
+    Case("held-with-overwrite", PUSH_TINY + ["--overwrite"], r"is held by another run", setup=_locked(OTHER_HOST)),
+    Case("held-by-a-foreign-lock", PUSH_TINY, r"held by another run \(a lock file this program did not write\)",
+         setup=_locked("not json")),
+    # repeated flags: refused, never replaced or appended
+    Case("seeds-twice", PUSH + ["--seeds", "1", "2", "--seeds", "3"], r"argument --seeds: given twice; give --seeds "
+         r"once with all its values"),
+    Case("rollouts-alias-twice", PUSH + ["--rollouts", "10", "--total-rollouts", "20"],
+         r"argument --total-rollouts/--rollouts: given twice"),
+    Case("rollouts-twice", PUSH + ["--rollouts", "10", "--rollouts", "10"], r"--rollouts: given twice"),
+    Case("duration-twice", PUSH + ["--duration", "1", "--duration", "2"], r"argument --duration: given twice"),
+    Case("xi-x-twice", PUSH + ["--xi-x", "0.01", "--xi-x", "0.02"], r"argument --xi-x: given twice"),
+    Case("backend-twice", PUSH + ["--backend", "mjx", "--backend", "native"], r"argument --backend: given twice"),
+    # push: the config file's size, nesting and keys; the number of seeds
+    Case("config-duplicate-key", PUSH_CFG, r"gives the key 'seeds' twice in one object",
+         '{"seeds": [0], "seeds": [1]}'),
+    Case("config-duplicate-nested-key", PUSH_CFG, r"gives the key 'duration' twice",
+         '{"physics": {"duration": 0.3, "duration": 1.0}}'),
+    Case("config-too-deep", PUSH_CFG, r"nests objects and lists 40 deep; allowed: at most 16", "[" * 40 + "]" * 40),
+    Case("config-far-too-deep", PUSH_CFG, r"nests objects and lists too deep to read; allowed: at most 16",
+         "[" * 5000 + "]" * 5000),
+    Case("config-unterminated-escapes", PUSH_CFG, r"is not valid JSON \(Unterminated string", '"' + '\\"' * 300_000),
+    Case("config-too-deep-inside", PUSH_CFG, r"nests objects and lists 20 deep",
+         '{"physics": {"scene": ' + "[" * 18 + "]" * 18 + "}}"),
+    Case("config-brackets-in-strings", PUSH_CFG, r"unknown key\(s\) \['\[\[\[", json.dumps({"[" * 40: 1})),
+    Case("config-too-big", PUSH_CFG, r"is 2.\d MB; allowed: at most 1 MB", json.dumps({"seeds": list(range(300_000))})),
+    Case("config-huge-int", PUSH_CFG, r"is not valid JSON \(Exceeds the limit", '{"seeds": [1' + "0" * 5000 + "]}"),
+    Case("config-empty-file", PUSH_CFG, r"is not valid JSON", ""),
+    Case("config-trailing-text", PUSH_CFG, r"is not valid JSON \(Extra data", '{"seeds": [0]} {}'),
+    Case("config-byte-order-mark", PUSH_CFG, r"is not valid JSON", "\ufeff{}"),
+    Case("config-dev-zero", PUSH + ["--config", "/dev/zero"], r"--config '/dev/zero' is not a file"),
+    Case("config-fifo-without-writer", PUSH + ["--config", "{out}/cfg.fifo"], r"cfg.fifo' is not valid JSON",
+         setup=_fifo),
+    Case("seeds-too-many", PUSH_CFG, r"seeds = \[0, 1, 2, .* at most 4096 distinct ints",
+         {"seeds": list(range(4097))}),
     # sweep
     Case("sweep-empty-grid", SWEEP_CFG, r"^saphari-jax sweep: error: sweep config: grid = \{\} .*no setting",
          {"grid": {}, "seeds": [0]}),
@@ -222,6 +325,22 @@ CASES = [
     Case("sweep-w-goal-nan", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--w-goal", "nan"], r"w_goal = nan "),
     Case("sweep-rollouts-float", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--rollouts", "2.5"],
          r"--rollouts: invalid int value: '2.5'"),
+    Case("sweep-seeds-too-many", SWEEP_CFG, r"seeds = \[0, 1, .* at most 4096 distinct",
+         dict(SWEEP, seeds=list(range(4097)))),
+    Case("sweep-config-duplicate-key", SWEEP_CFG, r"gives the key 'grid' twice",
+         '{"grid": {"xi_x": [0.01]}, "grid": {"xi_x": [0.02]}, "seeds": [0]}'),
+    Case("sweep-axis-twice", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--xi-x", "0.02"],
+         r"^saphari-jax sweep: error: argument --xi-x: given twice"),
+    Case("sweep-seeds-twice", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--seeds", "0", "--seeds", "1"],
+         r"argument --seeds: given twice"),
+    Case("sweep-out-under-proc", ["sweep", "--out", "/proc/saphari-sweep", "--config", "{cfg}"], r"lies under /proc",
+         SWEEP),
+    Case("sweep-held", SWEEP_CFG, r"is held by another run \(pid 4242 on host elsewhere.example", SWEEP,
+         _locked(OTHER_HOST)),
+    Case("sweep-checkpoint-is-a-folder", SWEEP_CFG, r"checkpoint.npz is not a file", SWEEP,
+         _a_folder_named("checkpoint.npz")),
+    Case("sweep-push-checkpoint", SWEEP_CFG + ["--resume"], r"holds (another run \(finished\): a push; this one is a "
+         r"sweep|the checkpoint of another run)", SWEEP, _copy_finished),
     # toy, modulation
     Case("toy-updates", ["toy", "--out", "{out}", "--updates", "0"], r"^saphari-jax toy: error: updates = 0 "),
     Case("toy-outputs", ["toy", "--out", "{out}"], r"already holds outputs \(metrics.json\).*--overwrite",
@@ -229,6 +348,16 @@ CASES = [
     Case("modulation-dt", ["modulation", "--out", "{out}", "--dt", "0"], r"dt = 0.0 "),
     Case("toy-seed-negative", ["toy", "--out", "{out}", "--seed", "-1"], r"seed = -1 is out of range"),
     Case("modulation-start-two", ["modulation", "--out", "{out}", "--start", "0.2", "0.1"], r"--start: expected 3 arguments"),
+    Case("toy-updates-twice", ["toy", "--out", "{out}", "--updates", "1", "--updates", "2"],
+         r"^saphari-jax toy: error: argument --updates: given twice"),
+    Case("toy-held", ["toy", "--out", "{out}"], r"^saphari-jax toy: error: results folder .* is held by another run "
+         r"\(pid \d+ on host", setup=_locked(LIVE_HOLDER)),
+    Case("toy-out-under-sys", ["toy", "--out", "/sys/saphari-toy"], r"lies under /sys"),
+    Case("toy-output-is-a-folder", ["toy", "--out", "{out}", "--overwrite"], r"metrics.json is a folder",
+         setup=_a_folder_named("metrics.json")),
+    Case("modulation-held", ["modulation", "--out", "{out}"], r"held by another run", setup=_locked(OTHER_HOST)),
+    Case("modulation-dt-twice", ["modulation", "--out", "{out}", "--dt", "0.01", "--dt", "0.02"],
+         r"argument --dt: given twice"),
     Case("modulation-start-inside", ["modulation", "--out", "{out}", "--start", "0.2", "0.01", "0.1"],
          r"start \[0.2, 0.01, 0.1\] .*inside obstacle"),
 ]
@@ -236,7 +365,7 @@ CASES = [
 
 # cases run in a fresh process each: every command, argparse's refusals, a config file, a checkpoint
 FRESH = ("rollouts-zero", "unknown-flag", "invalid-json", "flipped-byte", "sweep-empty-grid", "sweep-cpu-devices",
-         "toy-updates", "modulation-dt")
+         "toy-updates", "modulation-dt", "held-by-live-run", "seeds-twice")
 
 
 def _driver(jobs: dict, cache: Path, folder: Path) -> dict:
@@ -306,17 +435,243 @@ def test_read_only_out_is_refused(tmp_path, finished):
         out.chmod(0o755)
 
 
+def _dead_pid() -> int:
+    """The pid of a process that has ended (a fresh `true`, waited for)."""
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
 def test_resume_of_a_finished_run_prints_its_results(tmp_path, finished):
-    """--resume on a completed run: its results line, exit 0, no file rewritten, orphan temporaries gone."""
+    """--resume on a completed run: its results line, exit 0, no file rewritten, orphan temporaries gone.
+
+    Only the checkpoint's own temporary files of a writer that no longer runs are removed;
+    the user's files that merely look alike stay.
+    """
     done, tiny, cache = finished
     out = tmp_path / "out"
     shutil.copytree(done, out)
+    mine = ["tmpuser.tmp.npz", "tmpk3j2x9_a.tmp.npz", ".saphari-tmp-notes.txt", "saphari-tmp-1-a.npz"]
+    for name in mine:
+        (out / name).write_text("the user's\n")
+    (out / ".saphari-tmp-1-x1.npz").write_bytes(b"pid 1 runs: not an orphan")
     before = _snapshot(out)
-    (out / "tmpk3j2x9_a.tmp.npz").write_bytes(b"half a checkpoint")  # a write killed before its rename
+    (out / f".saphari-tmp-{_dead_pid()}-k3j2x9_a.npz").write_bytes(b"half a checkpoint")  # killed before its rename
     r = _cli(["push", "--config", tiny, "--out", out, "--resume", "--no-progress"], cache)
     assert r.returncode == 0, r.stderr
     assert "finished earlier" in r.stdout and re.search(r"^push: cost \S+ -> \S+", r.stdout, re.M), r.stdout
-    assert _snapshot(out) == before  # the orphan removed, nothing else touched
+    assert _snapshot(out) == before  # the orphan removed, nothing else touched (the lock file gone too)
+
+
+def test_remove_orphans_deletes_only_its_own(tmp_path):
+    from saphari_jax.engine import checkpoint
+
+    dead = _dead_pid()
+    orphans = [f".saphari-tmp-{dead}-abc_1.npz", f".saphari-tmp-{os.getpid()}-x.npz"]
+    kept = ["tmpuser.tmp.npz", "tmp1.tmp.npz", ".saphari-tmp-1-a.npz", f".saphari-tmp-{dead}-a.b.npz",
+            f".saphari-tmp-{dead}-.npz", f".saphari-tmp-{dead}-a.npz.bak", "checkpoint.npz"]
+    for n in orphans + kept:
+        (tmp_path / n).write_text("x")
+    (tmp_path / f".saphari-tmp-{dead}-dir.npz").mkdir()
+    kept.append(f".saphari-tmp-{dead}-dir.npz")
+    assert checkpoint.remove_orphans(str(tmp_path)) == sorted(orphans)
+    assert sorted(os.listdir(tmp_path)) == sorted(kept)
+    checkpoint.save(str(tmp_path / "c.npz"), {"a": np.zeros(2)})
+    assert sorted(os.listdir(tmp_path)) == sorted(kept + ["c.npz"])  # its temporary renamed into place
+    assert checkpoint.is_temporary(".saphari-tmp-12-k3j2x9.npz") and not checkpoint.is_temporary("tmpab.tmp.npz")
+
+
+def test_two_runs_started_together(tmp_path, finished):
+    """Two runs into one new folder at once: one writes it, the other is refused in one line naming the holder."""
+    _, tiny, cache = finished
+    out = tmp_path / "out"
+    argv = CLI + ["push", "--config", str(tiny), "--out", str(out), "--no-progress"]
+    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(cache),
+                              cwd=ROOT) for _ in range(2)]
+    res = [(p, *p.communicate(timeout=600)) for p in procs]
+    ok = [(p, o, e) for p, o, e in res if p.returncode == 0]
+    refused = [(p, o, e) for p, o, e in res if p.returncode != 0]
+    assert len(ok) == 1 and len(refused) == 1, [(p.returncode, e[-1500:]) for p, o, e in res]
+    (winner, out_w, _), (loser, _, err) = ok[0], refused[0]
+    assert "Wrote" in out_w
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert loser.returncode == 2 and len(lines) == 1 and "Traceback" not in err, err
+    # refused while the winner held the folder; or, had it started after the winner ended, by the finished run
+    assert re.search(rf"is held by another run \(pid {winner.pid} on host |holds this run, finished", lines[0]), err
+    assert not (out / ".saphari-lock.json").exists()
+    names = sorted(os.listdir(out))
+    assert "checkpoint.npz" in names and not [n for n in names if n.startswith(".")], names
+
+
+def test_stale_lock_is_taken_over(tmp_path, finished):
+    """A lock of a process that no longer runs here is taken over with a one-line note; the run goes on."""
+    done, tiny, cache = finished
+    out = tmp_path / "out"
+    shutil.copytree(done, out)
+    (out / ".saphari-lock.json").write_text(json.dumps({"host": socket.gethostname(), "pid": _dead_pid(),
+                                                        "since": "2030-01-01T00:00:00+00:00"}))
+    r = _cli(["push", "--config", tiny, "--out", out, "--resume", "--no-progress"], cache)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and re.search(r"note: results folder .* was held by a run that no longer runs \(pid \d+ "
+                                         r"on host .*\); taking it over", lines[0]), r.stderr
+    assert not (out / ".saphari-lock.json").exists()
+
+
+def test_hold_folder(tmp_path):
+    """The lock file: made atomically, naming host and pid; nested holds are one; released after the block."""
+    from experiments import inputs
+
+    out = tmp_path / "a" / "b"
+    with inputs.hold_folder(str(out)):
+        rec = json.loads((out / inputs.LOCK).read_text())
+        assert rec["host"] == socket.gethostname() and rec["pid"] == os.getpid() and rec["since"]
+        with inputs.hold_folder(str(out)):  # this process holds it already
+            assert inputs.is_held(str(out))
+        assert (out / inputs.LOCK).exists()
+    assert not (tmp_path / "a").exists()  # the folders it made, left empty, are gone
+    with inputs.hold_folder(str(tmp_path / "w"), writer=False):  # not process 0: holds nothing
+        assert not (tmp_path / "w").exists()
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / inputs.LOCK).write_text(json.dumps(OTHER_HOST))
+    with pytest.raises(ValueError, match="held by another run"), inputs.hold_folder(str(tmp_path / "c")):
+        pass
+    assert json.loads((tmp_path / "c" / inputs.LOCK).read_text()) == OTHER_HOST  # another's lock is left alone
+    with pytest.raises(KeyError), inputs.hold_folder(str(tmp_path / "d")):
+        (tmp_path / "d" / "result.txt").write_text("kept")
+        raise KeyError("an error mid-run")
+    assert os.listdir(tmp_path / "d") == ["result.txt"]  # released on an error; the run's files stay
+
+
+def test_prepare_folder_names_the_fields_that_differ(tmp_path):
+    from experiments import inputs
+    from saphari_jax.engine import checkpoint
+
+    cfg = {"total_rollouts": 20, "xi_x": 0.04, "physics": {"duration": 0.3}, "seeds": [0]}
+    old = dict(cfg, total_rollouts=1000, physics={"duration": 1.0})
+    path = str(tmp_path / inputs.CKPT)
+    cases = [(old, 3, 200, r"holds another run \(unfinished: 3 of 200 updates\) with physics.duration=1.0, "
+                           r"total_rollouts=1000; this one has physics.duration=0.3, total_rollouts=20; pass "
+                           r"--overwrite"),
+             (old, 200, 200, r"holds another run \(finished\) with physics"),
+             ({"kind": "sweep", "base": cfg}, 1, None, r"holds another run: a sweep; this one is a push"),
+             (cfg, 2, 4, r"holds this run, unfinished \(2 of 4 updates done\); --resume continues it")]
+    for stored, n_done, n_tells, match in cases:
+        checkpoint.save(path, {"a": np.zeros(2)}, meta={**inputs.run_meta(stored, n_tells), "n_done": n_done,
+                                                         "rows": []})
+        with pytest.raises(ValueError, match=match) as e:
+            inputs.prepare_folder(str(tmp_path), cfg, resume=stored is not cfg, n_tells=4)
+        assert inputs.config_hash(stored) not in str(e.value)
+        assert not inputs.is_held(str(tmp_path)) and not (tmp_path / inputs.LOCK).exists()  # a refusal releases it
+    meta = inputs.run_meta(cfg, 4)
+    assert meta["config"] == cfg and meta["n_tells"] == 4
+    assert inputs.config_diff({"a": {"b": 1}, "c": [1, 2]}, {"a": {"b": 2}, "c": (1, 2)}) == [("a.b", 1, 2)]
+
+
+def test_learner_limits():
+    from experiments import inputs
+
+    assert inputs.grid_size({"xi_x": [1, 2, 3], "decay": [0.9, 0.99]}) == 6
+    assert inputs.grid_size({"xi_x": list(range(10**4))} | {f"k{i}": [0, 1] for i in range(60)}) == 10**4 * 2**60
+    inputs.check_learners(64, 64)
+    with pytest.raises(ValueError, match=r"100 setting\(s\) x 50 seed\(s\) = 5000 learners; allowed: at most 4096"):
+        inputs.check_learners(100, 50, where="sweep config: ")
+
+
+def test_ctrl_c_line():
+    """Ctrl-C: one line saying what the checkpoint holds, exit 130, no traceback."""
+    import contextlib
+    import io
+
+    from experiments import inputs
+    from saphari_jax.engine.parallel import Interrupted
+
+    def main_raising(e):
+        @inputs.one_line_errors("push")
+        def main(args):
+            raise e
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            rc = main(None)
+        return rc, err.getvalue()
+
+    for e, line in [(Interrupted(3, 10), "saphari-jax push: interrupted after update 3 of 10; the checkpoint is "
+                                         "intact, --resume continues\n"),
+                    (Interrupted(0, 10), "saphari-jax push: interrupted during update 1 of 10, before the first "
+                                         "checkpoint; nothing to resume\n"),
+                    (Interrupted(10, 10), "saphari-jax push: interrupted after update 10 of 10, the last; the "
+                                          "checkpoint is intact, --resume writes the results\n"),
+                    (KeyboardInterrupt(), "saphari-jax push: interrupted\n")]:
+        assert main_raising(e) == (inputs.EXIT_INTERRUPTED, line)
+
+
+def test_run_groups_interrupted_keeps_its_checkpoint(tmp_path, monkeypatch):
+    """Ctrl-C in update 3 of 5: `Interrupted` says 2, and the checkpoint holds those 2 updates."""
+    from typing import NamedTuple
+
+    from saphari_jax.engine import checkpoint, parallel
+
+    class State(NamedTuple):
+        x: np.ndarray
+        n_rollouts: np.ndarray
+        n_updates: np.ndarray
+
+    class CPI2(NamedTuple):
+        cost: np.ndarray
+        n_bad: np.ndarray
+
+    class Info(NamedTuple):
+        cpi2: CPI2
+        eval_cost: np.ndarray
+        diverged: np.ndarray
+        eval_metrics: dict
+
+    calls = []
+
+    def update(states, cp, keys):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        s = len(states.x)
+        return (State(states.x + 1, states.n_rollouts + 5, states.n_updates + 1),
+                Info(CPI2(np.ones((s, 5)), np.zeros(s, int)), np.ones(s), np.zeros((s, 5), bool), {}))
+
+    states = State(np.zeros(2), np.zeros(2, int), np.zeros(2, int))
+    ckpt = str(tmp_path / "checkpoint.npz")
+    group = parallel.Group(None, states, np.zeros(2), [0, 1], [{"seed": 0}, {"seed": 1}], batched_update=update)
+    with pytest.raises(parallel.Interrupted) as e:
+        parallel.run_groups([group], 5, ckpt, {"k": 1}, progress=False)
+    assert (e.value.done, e.value.total) == (2, 5) and isinstance(e.value, KeyboardInterrupt)
+    tree, meta = checkpoint.load(ckpt, states)
+    assert meta["n_done"] == 2 and len(meta["rows"]) == 4 and list(tree.x) == [2.0, 2.0]
+    assert os.listdir(tmp_path) == ["checkpoint.npz"]  # no temporary left
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_run(tmp_path, finished):
+    """SIGINT to a real run after its second checkpoint: one line, exit 130, an intact checkpoint, no lock left."""
+    _, _, cache = finished
+    cfg = tmp_path / "long.json"
+    cfg.write_text(json.dumps(dict(TINY, total_rollouts=400)))
+    out = tmp_path / "out"
+    p = subprocess.Popen(CLI + ["push", "--config", str(cfg), "--out", str(out), "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(cache), cwd=ROOT)
+    ckpt, n_done, deadline = out / "checkpoint.npz", 0, time.time() + 600
+    while p.poll() is None and n_done < 2 and time.time() < deadline:
+        if ckpt.exists():
+            with np.load(ckpt) as z:
+                n_done = json.loads(bytes(z["__meta__"]).decode())["n_done"]
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=600)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 130 and len(lines) == 1 and "Traceback" not in err, err
+    m = re.fullmatch(r"saphari-jax push: interrupted after update (\d+) of 80; the checkpoint is intact, --resume "
+                     r"continues", lines[0])
+    assert m, lines[0]
+    with np.load(ckpt) as z:
+        assert json.loads(bytes(z["__meta__"]).decode())["n_done"] == int(m.group(1)) >= 2
+    assert sorted(os.listdir(out)) == ["checkpoint.npz"]
 
 
 def test_overwrite_replaces_the_outputs(tmp_path, finished):
@@ -346,7 +701,7 @@ def test_overwrite_replaces_a_sweep(tmp_path, finished):
     cfg.write_text(json.dumps(SWEEP))
     argv = ["sweep", "--config", cfg, "--out", out, "--no-progress", "--no-plots"]
     r = _cli(argv, cache)
-    assert r.returncode == 2 and "checkpoint of another run" in r.stderr, r.stderr
+    assert r.returncode == 2 and "another run" in r.stderr, r.stderr
     r = _cli(argv + ["--overwrite"], cache)
     assert r.returncode == 0, r.stderr
     assert (out / "results.csv").exists() and (out / "metrics.json").exists()  # push's files are not the sweep's

@@ -142,7 +142,18 @@ def test_native_backend_runs_the_push_loop(tmp_path):
     cfg = push.PushConfig.from_dict(dict(TINY, backend="native")).validate()
     push.run(cfg, str(tmp_path), progress=False)
     rows = _read_rows(tmp_path)
-    assert len(rows) == cfg.n_tells and all(np.isfinite(float(r["cost"])) for r in rows)
+    # the configured learner and its attractor-only twin (same seed, p_factor 0), every update
+    assert len(rows) == 2 * cfg.n_tells and all(np.isfinite(float(r["cost"])) for r in rows)
+    assert sorted({(r["learner"], float(r["p_factor"])) for r in rows}) == [("attractors_only", 0.0),
+                                                                            ("c_pi2", cfg.p_factor)]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    twin = m["final_attractors_only"]
+    last = {r["learner"]: float(r["cost"]) for r in rows if int(r["tell"]) == cfg.n_tells}
+    assert len(twin["cost"]) == len(cfg.seeds) and twin["cost"][0] != m["final"]["cost"][0]
+    assert last["attractors_only"] != last["c_pi2"]
+    names = [c["claim"] for c in m["claims"]]
+    assert any(n.startswith("C-PI2 needs its stiffness learning") for n in names)
+    assert any("rises by >= 40 N/m over the window" in n for n in names)
     # the arm runs natively on its "actuators" controller; "projected" needs MJX
     assert push.PushConfig.from_dict({"backend": "native", "robot": "arm"}).validate().physics_config().controller \
         == "actuators"

@@ -16,8 +16,13 @@ class _Obs(NamedTuple):
     x_obj: Any
 
 
+class _Action(NamedTuple):
+    k: Any
+
+
 class _Trace(NamedTuple):
     obs: Any
+    action: Any
 
 
 class _Res(NamedTuple):
@@ -33,7 +38,9 @@ def _fake(s=2, n=100, seed=0):
     obs = _Obs(x=rng.normal(size=(s, n, 3)), xd=xd, f_ext=rng.normal(size=(s, n, 3)), t=t,
                x_obj=rng.normal(size=(s, n, 3)))
     met = {"k_eig": np.sort(rng.uniform(300, 500, size=(s, n, 3)), -1), "vel_err": rng.uniform(size=(s, n))}
-    return _Res(_Trace(obs), met, np.zeros(s, bool))
+    a = rng.normal(size=(s, n, 3, 3))
+    k = 400.0 * np.eye(3) + 10.0 * (a + np.swapaxes(a, -1, -2))  # (S, N, 3, 3) N/m, symmetric
+    return _Res(_Trace(obs, _Action(k)), met, np.zeros(s, bool))
 
 
 def test_phase_metrics_by_hand():
@@ -48,29 +55,61 @@ def test_phase_metrics_by_hand():
     np.testing.assert_allclose(out["whole_f_ext_mean"], f.mean(1), rtol=1e-12)
     np.testing.assert_allclose(out["peak_v2"], v2.max(1), rtol=1e-12)
     np.testing.assert_allclose(out["window_k_eig_max_mean"], res.metrics["k_eig"][:, win, -1].mean(1), rtol=1e-12)
+    k = res.trace.action.k
+    np.testing.assert_allclose(out["window_k_along_mean"], k[:, win, 1, 1].mean(1), rtol=1e-12)  # push along x2
+    np.testing.assert_allclose(out["after_k_across_mean"], k[:, after, 0, 0].mean(1), rtol=1e-12)
+    u = np.array([0.6, 0.8, 0.0])  # another push direction: u^T K u by hand
+    tilted = report.rollout_summary(res, window, 0.1, push_dir=u)
+    np.testing.assert_allclose(tilted["window_k_along_mean"],
+                               np.einsum("i,snij,j->sn", u, k, u)[:, win].mean(1), rtol=1e-12)
 
 
-def _summary(err, peak, f, box, k, across=(0.0, 0.0)):
-    """box: m along x2 past the demonstration's box (negative: short of it); across: m along x1."""
+def _summary(err, peak, f, box, k, across=(0.0, 0.0), k_after=None):
+    """box: m along x2 past the demonstration's box (negative: short of it); across: m along x1;
+    k, k_after: N/m, largest stiffness eigenvalue in and after the window (k_after defaults to 400)."""
     final_box = [[-0.5 + a, 0.54 + b, 0.1] for a, b in zip(across, box)]
+    k_after = [400.0] * len(k) if k_after is None else k_after
     return {"window_speed_err": err, "peak_v2": peak, "whole_f_ext_mean": f, "final_box": final_box,
-            "window_k_eig_max_mean": k}
+            "window_k_eig_max_mean": k, "after_k_eig_max_mean": k_after,
+            "window_k_along_mean": k, "window_k_across_mean": [400.0] * len(k)}
 
 
-@pytest.mark.parametrize("final, costs, expect", [
-    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], [1, 1, 1, 1, 1]),
-    (_summary([0.034, 0.034], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], [0, 1, 1, 1, 1]),
-    (_summary([0.03, 0.03], [0.25, 0.15], [1.0, 1.0], [0.0, -0.03], [450, 450]), [2.0, 3.5], [1, 0, 0, 0, 1]),
-    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.05], [450, 450]), [2.0, 2.0], [1, 1, 1, 1, 1]),
-    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450], [0.0, -0.03]), [2.0, 2.0],
-     [1, 1, 0, 1, 1]),
-    (_summary([0.03, 0.03], [0.15, 0.15], [2.5, 1.0], [0.0, 0.0], [400, 400]), [2.0, 2.0], [1, 1, 0, 1, 0]),
+# the attractor-only learners' final: cost 2.2 (C-PI2's 2.0 is 0.909x) and window error 0.031 m/s
+_ABL = {"cost": [2.2, 2.2], "window_speed_err": [0.031, 0.031]}
+
+
+@pytest.mark.parametrize("final, costs, ablation, expect", [
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], _ABL,
+     [1, 1, 1, 1, 1, 1]),
+    (_summary([0.034, 0.034], [0.15, 0.15], [1.0, 1.0], [0.0, 0.01], [450, 450]), [2.0, 2.0], _ABL,
+     [0, 1, 1, 1, 0, 1]),  # the window error is worse than the attractor-only learners' 0.031
+    (_summary([0.03, 0.03], [0.25, 0.15], [1.0, 1.0], [0.0, -0.03], [450, 450]), [2.0, 3.5], _ABL,
+     [1, 0, 0, 0, 0, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.05], [450, 450]), [2.0, 2.0], _ABL,
+     [1, 1, 1, 1, 1, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450], [0.0, -0.03]), [2.0, 2.0], _ABL,
+     [1, 1, 0, 1, 1, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [2.5, 1.0], [0.0, 0.0], [400, 400]), [2.0, 2.0], _ABL,
+     [1, 1, 0, 1, 1, 0]),
+    # cost 2.0 against 2.05 is 0.976x: not the 0.95x the ablation claim asks
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450]), [2.0, 2.0],
+     {"cost": [2.05, 2.05], "window_speed_err": [0.031, 0.031]}, [1, 1, 1, 1, 0, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450]), [2.0, 2.0], None,
+     [1, 1, 1, 1, 0, 1]),  # no ablation run: the claim cannot pass
+    # the stiffness rises 50 N/m in the window but 30 after it (more than half): fails
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450], k_after=[430, 430]), [2.0, 2.0],
+     _ABL, [1, 1, 1, 1, 1, 0]),
+    # ... 25 after it: passes; a rise of 39 N/m in the window is too small
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [450, 450], k_after=[425, 425]), [2.0, 2.0],
+     _ABL, [1, 1, 1, 1, 1, 1]),
+    (_summary([0.03, 0.03], [0.15, 0.15], [1.0, 1.0], [0.0, 0.0], [439, 439], k_after=[390, 390]), [2.0, 2.0],
+     _ABL, [1, 1, 1, 1, 1, 0]),
 ])
-def test_claims_pass_and_fail(final, costs, expect):
-    """Initial: error 0.056, peak 0.24 m/s, 1.5 N, cost 3; a claim passes only on its own numbers (the
-    box: refused short of the demonstration's or off it across, not past it along the edge)."""
+def test_claims_pass_and_fail(final, costs, ablation, expect):
+    """Initial: error 0.056, peak 0.24 m/s, 1.5 N, cost 3, stiffness 400 N/m; a claim passes only on its own
+    numbers (the box: refused short of the demonstration's or off it across, not past it along the edge)."""
     init = _summary([0.056, 0.056], [0.24, 0.24], [1.5, 1.5], [0.0, 0.0], [400, 400])
-    rows = report.claims(init, final, [3.0, 3.0], costs)
+    rows = report.claims(init, final, [3.0, 3.0], costs, ablation)
     assert [int(r["pass"]) for r in rows] == expect
     md = report.claims_markdown(rows)
     assert md.count("\n") == len(rows) + 2

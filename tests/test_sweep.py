@@ -17,9 +17,10 @@ from experiments import inputs, push, sweep
 from saphari_jax.engine import checkpoint
 
 # 1 s of pushing, 30 rollouts (6 tells), 2 noise levels x 3 seeds = 6 learners (padded to
-# 8 on 4 devices). One noise model: one compile per process.
+# 8 on 4 devices), no attractor-only twins (`test_ablation_twins` has them). One noise model:
+# one compile per process.
 TINY = {"base": {"total_rollouts": 30, "physics": {"duration": 1.0}, "demo_t_start": 0.1,
-                 "demo_t_move": 0.8},
+                 "demo_t_move": 0.8, "ablation": False},
         "grid": {"xi_x": [0.005, 0.02]}, "seeds": [0, 1, 2]}
 N_TELLS = 6
 # 4 devices vs 1: each device runs a vmap over 2 learners instead of 6, and XLA's CPU code
@@ -107,11 +108,20 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
 def test_grid_list_and_groups():
     cfg = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--noise-model", "psd", "sym_proj",
                                         "--seeds", "0", "1", "2"))
-    labs = cfg.learners()
+    labs = [lab for lab in cfg.learners() if not lab["ablation"]]
     assert len(labs) == 12 and [lab["learner"] for lab in labs] == list(range(12))
     assert {(lab["xi_x"], lab["noise_model"]) for lab in labs} == {
         (x, m) for x in (0.005, 0.01) for m in ("psd", "sym_proj")}
     assert all(lab["p_factor"] == 0.02 and lab["decay"] == 0.99 for lab in labs)  # push defaults
+    # one attractor-only twin (p_factor 0) per xi_x, shared by both noise models, after the swept settings
+    twins = [lab for lab in cfg.learners() if lab["ablation"]]
+    assert [(lab["xi_x"], lab["p_factor"], lab["seed"]) for lab in twins] == [
+        (x, 0.0, s) for x in (0.005, 0.01) for s in (0, 1, 2)]
+    assert [cfg.twin_of(j) for j in range(len(cfg.all_settings()))] == [4, 4, 5, 5, None, None]
+    held = sweep.config_from_args(_parse("--p-factor", "0", "0.02", "--seeds", "0"))
+    assert held.ablation_settings() == [] and held.twin_of(1) == 0  # the sweep's own p_factor 0 is the twin
+    off = sweep.config_from_args(_parse("--xi-x", "0.01", "0.02", "--ablation", "false"))
+    assert off.ablation_settings() == [] and off.twin_of(0) is None
     zipped = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--decay", "0.9", "0.95", "--zip",
                                            "--seeds", "4"))
     assert [(s["xi_x"], s["decay"]) for s in zipped.setting_list()] == [(0.005, 0.9), (0.01, 0.95)]
@@ -216,6 +226,30 @@ def test_four_devices_match_one(reference):
                 assert math.isnan(vb), k
             else:
                 assert math.isclose(va, vb, rel_tol=DEVICE_RTOL, abs_tol=1e-12), (k, va, vb)
+
+
+def test_ablation_twins(tmp_path):
+    """The attractor-only twins learn beside the swept settings; the gap is in results.csv and the summary."""
+    from experiments import sweep
+
+    cfg = sweep.SweepConfig.from_dict({"base": dict(TINY["base"], ablation=True, backend="native",
+                                                    total_rollouts=15),
+                                       "grid": {"p_factor": [0.02, 0.1]}, "seeds": [0, 1]})
+    sweep.run(cfg, str(tmp_path), progress=False, plots=False)
+    rows = _rows(tmp_path)
+    final = {(int(r["setting"]), int(r["seed"])): r for r in rows if r["phase"] == "final"}
+    assert sorted({k[0] for k in final}) == [0, 1, 2]  # two swept settings and their one twin
+    for (j, seed), r in final.items():
+        if j == 2:
+            assert r["ablation"] == "True" and float(r["p_factor"]) == 0 and r["ablation_cost_ratio"] == ""
+        else:
+            ratio = float(final[(j, seed)]["cost"]) / float(final[(2, seed)]["cost"])
+            assert math.isclose(float(r["ablation_cost_ratio"]), ratio, rel_tol=1e-12)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary["settings"]) == 2 and len(summary["ablation_settings"]) == 1
+    for t in summary["settings"]:
+        twin = summary["ablation_settings"][0]
+        assert math.isclose(t["ablation_cost_ratio"], t["cost_mean"] / twin["cost_mean"], rel_tol=1e-12)
 
 
 def test_native_backend_sweep(tmp_path):

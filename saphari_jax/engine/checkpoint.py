@@ -2,25 +2,32 @@
 
 A checkpoint is written to a temporary file in the same folder and renamed into place,
 so a run killed mid-write leaves either the previous checkpoint or the new one, never a
-torn file; a kill during the write can leave the temporary file (`TMP_PREFIX`*`TMP_SUFFIX`)
-behind, which `remove_orphans` deletes. `read` reads every entry (so a damaged file fails
-its zip checksums there, as a ValueError); loading needs a template pytree of the same
-structure (e.g. a fresh `learner.init(...)`) and refuses files whose keys, shapes or dtypes
-differ.
+torn file; a kill during the write can leave the temporary file behind. Its name is hidden
+and no user would pick it (`TMP_PREFIX` + pid + random part + `TMP_SUFFIX`, e.g.
+``.saphari-tmp-4711-k3j2x9.npz``); `remove_orphans` deletes only such names. `read` reads
+every entry (so a damaged file fails its zip checksums there, as a ValueError); loading
+needs a template pytree of the same structure (e.g. a fresh `learner.init(...)`) and
+refuses files whose keys, shapes or dtypes differ.
 """
 
 from __future__ import annotations
 
-import fnmatch
 import json
 import os
+import re
 import tempfile
 from typing import Any
 
 import jax
 import numpy as np
 
-TMP_PREFIX, TMP_SUFFIX = "tmp", ".tmp.npz"  # the temporary file `save` renames into place
+TMP_PREFIX, TMP_SUFFIX = ".saphari-tmp-", ".npz"  # the temporary file `save` renames into place
+_TMP_NAME = re.compile(re.escape(TMP_PREFIX) + r"[0-9]+-[A-Za-z0-9_]+" + re.escape(TMP_SUFFIX) + "$")
+
+
+def is_temporary(name: str) -> bool:
+    """Whether a file name is one of `save`'s temporary files."""
+    return _TMP_NAME.match(name) is not None
 
 
 def _flat(tree) -> dict[str, np.ndarray]:
@@ -34,7 +41,7 @@ def save(path: str, tree: Any, meta: dict | None = None) -> None:
     arrays["__meta__"] = np.frombuffer(json.dumps(meta or {}).encode(), dtype=np.uint8)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=TMP_SUFFIX)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f"{TMP_PREFIX}{os.getpid()}-", suffix=TMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
@@ -48,17 +55,39 @@ def save(path: str, tree: Any, meta: dict | None = None) -> None:
 
 
 def remove_orphans(folder: str) -> list[str]:
-    """Deletes the temporary files a killed `save` left in `folder`; returns their names."""
+    """Deletes the temporary files a killed `save` left in `folder`; returns their names.
+
+    Only files named as `save` names them (`is_temporary`) are touched, and of those only
+    the ones whose writer (the pid in the name) is this process or no longer runs here.
+    """
     try:
-        names = [n for n in os.listdir(folder) if fnmatch.fnmatch(n, f"{TMP_PREFIX}*{TMP_SUFFIX}")]
-    except FileNotFoundError:
+        names = sorted(n for n in os.listdir(folder) if is_temporary(n))
+    except (FileNotFoundError, NotADirectoryError):
         return []
+    gone = []
     for n in names:
+        path = os.path.join(folder, n)
+        if not os.path.isfile(path) or os.path.islink(path) or _alive(int(n[len(TMP_PREFIX):].split("-")[0])):
+            continue
         try:
-            os.remove(os.path.join(folder, n))
+            os.remove(path)
+            gone.append(n)
         except FileNotFoundError:  # another process removed it first
             pass
-    return names
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    """Whether another process with this pid runs on this host."""
+    if pid == os.getpid() or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):
+        return False
+    except PermissionError:  # it runs, as another user
+        return True
+    return True
 
 
 def read(path: str) -> tuple[dict[str, np.ndarray], dict]:

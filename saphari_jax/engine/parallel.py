@@ -14,8 +14,17 @@ communication inside an update); the copies are dropped from rows and checkpoint
 checkpoint can be resumed on any number of devices. Multi-process runs (one process per
 host after `jax.distributed.initialize`) gather results to every process; only process 0
 writes files.
+
+A resumed checkpoint must hold the learners this run would build: its learner
+hyper-parameters (`CPI2State.hyper`) and stiffness scale (`p_scale`), fixed over learning,
+must equal the fresh states' (`check_resumed`). Ctrl-C during the updates raises
+`Interrupted` (a KeyboardInterrupt) saying how many updates the checkpoint holds; a
+checkpoint write is never cut by Ctrl-C (the signal waits until the file is in place).
 """
 
+import contextlib
+import signal
+import threading
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -23,9 +32,72 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saphari_jax.config import InputError
 from saphari_jax.engine import checkpoint
 
 AXIS = "learners"  # mesh axis name of the learner axis
+FIXED = (".hyper.", ".p_scale")  # parts of the tree paths of state leaves that learning never changes
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during `run_groups`: `done` of `total` updates are in the checkpoint (0: none written)."""
+
+    def __init__(self, done: int, total: int):
+        self.done, self.total = int(done), int(total)
+        super().__init__(f"interrupted after update {self.done} of {self.total}" if self.done else
+                         f"interrupted during update 1 of {self.total}, before the first checkpoint")
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Holds back Ctrl-C (SIGINT) inside the block and raises it after (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    old = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if caught:
+        if callable(old) and old is not signal.default_int_handler:
+            old(signal.SIGINT, None)
+        elif old != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
+def check_resumed(path: str, fresh, loaded, seeds, labels=None) -> None:
+    """Refuses a resumed checkpoint whose fixed learner values (`FIXED`) differ from the fresh states'.
+
+    `fresh` and `loaded` are host pytrees of the same structure (leading axis: learners,
+    whose `seeds` and optional `labels` name them); the message names the learner, the
+    field and both values.
+    """
+    a_leaves = jax.tree_util.tree_flatten_with_path(fresh)[0]
+    b_leaves = jax.tree_util.tree_flatten_with_path(loaded)[0]
+    for (p, want), (_, got) in zip(a_leaves, b_leaves):
+        k = jax.tree_util.keystr(p)
+        if not any(f in k for f in FIXED):
+            continue
+        want, got = np.asarray(want), np.asarray(got)
+        if want.shape != got.shape or np.array_equal(want, got):
+            continue  # (a shape differs only where `checkpoint.load` already refused it)
+        i = int(np.flatnonzero(np.any((want != got).reshape(len(want), -1), axis=1))[0]) if want.ndim else 0
+        field = k.split(".hyper.", 1)[1] if ".hyper." in k else "p_scale (the initial stiffness scale)"
+        a, b = (want[i], got[i]) if want.ndim else (want, got)
+        lab = labels[i] if labels is not None and i < len(labels) and labels[i] else {}
+        name = lab.get("learner", i)
+        about = ([] if isinstance(name, int) else [str(name)]) + ([f"seed {seeds[i]}"] if i < len(seeds) else [])
+        who = f"learner {name if isinstance(name, int) else i}" + (f" ({', '.join(about)})" if about else "")
+        raise InputError(f"checkpoint {path}: {who} learned with {field} = "
+                         f"{_show(b)}, but this run's config gives {field} = {_show(a)}; the checkpoint belongs to another run",
+                         field=field)
+
+
+def _show(v) -> str:
+    v = np.asarray(v)
+    return str(v[()]) if v.ndim == 0 else np.array2string(v, threshold=6)
 
 
 class Group(NamedTuple):
@@ -154,7 +226,10 @@ def run_groups(
     start = 0
     if resume_from is not None:
         loaded, meta = checkpoint.load(resume_from, tree_of(host_states))
-        host_states = [loaded] if len(groups) == 1 else list(loaded)
+        loaded = [loaded] if len(groups) == 1 else list(loaded)
+        for g, fresh, got in zip(groups, host_states, loaded):
+            check_resumed(resume_from, fresh, got, g.seeds, g.labels)
+        host_states = loaded
         rows, start = meta["rows"], int(meta["n_done"])
 
     donate = (0,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
@@ -192,40 +267,47 @@ def run_groups(
     timing = {"first_call_s": [None] * len(groups), "run_s": 0.0, "updates_timed": 0}
     bar = tqdm(range(start, n_tells), total=n_tells, initial=start,
                disable=not (progress and writer), desc="C-PI2 updates", unit="upd")
-    for n in bar:
-        new_rows, t_upd = [], 0.0
-        for gi, step in enumerate(steps):
-            t0 = time.perf_counter()
-            states[gi], info = step(states[gi], cparams[gi], keys_at(bases[gi], n))
-            jax.block_until_ready(info.eval_cost)
-            dt = time.perf_counter() - t0
-            if timing["first_call_s"][gi] is None:
-                timing["first_call_s"][gi] = dt  # compile + one update
-            else:
-                t_upd += dt
-            host, info = fetch((states[gi], info))
-            n_new = np.asarray(info.cpi2.cost).shape[1]
-            new_rows += row_dicts(n + 1, np.asarray(host.n_rollouts) - n_new, host.n_updates, info,
-                                  labels[gi])
-            host_states[gi] = unpad(host, sizes[gi])
-        if n > start:
-            timing["run_s"] += t_upd
-            timing["updates_timed"] += 1
-        rows += new_rows
-        if writer:
-            checkpoint.save(ckpt, tree_of(host_states), meta={**meta, "n_done": n + 1, "rows": rows})
-        costs = [r["cost"] for r in new_rows if np.isfinite(r["cost"])]  # noise-free, before this update
-        bar.set_postfix(noise_free_cost_mean=f"{np.mean(costs):.4g}" if costs else "nan",
-                        min=f"{min(costs):.4g}" if costs else "nan")
-    bar.close()
+    done = start  # updates the checkpoint holds
+    try:
+        for n in bar:
+            new_rows, t_upd = [], 0.0
+            for gi, step in enumerate(steps):
+                t0 = time.perf_counter()
+                states[gi], info = step(states[gi], cparams[gi], keys_at(bases[gi], n))
+                jax.block_until_ready(info.eval_cost)
+                dt = time.perf_counter() - t0
+                if timing["first_call_s"][gi] is None:
+                    timing["first_call_s"][gi] = dt  # compile + one update
+                else:
+                    t_upd += dt
+                host, info = fetch((states[gi], info))
+                n_new = np.asarray(info.cpi2.cost).shape[1]
+                new_rows += row_dicts(n + 1, np.asarray(host.n_rollouts) - n_new, host.n_updates, info,
+                                      labels[gi])
+                host_states[gi] = unpad(host, sizes[gi])
+            if n > start:
+                timing["run_s"] += t_upd
+                timing["updates_timed"] += 1
+            rows += new_rows
+            with _sigint_deferred():  # the file and `done` agree
+                if writer:
+                    checkpoint.save(ckpt, tree_of(host_states), meta={**meta, "n_done": n + 1, "rows": rows})
+                done = n + 1
+            costs = [r["cost"] for r in new_rows if np.isfinite(r["cost"])]  # noise-free, before this update
+            bar.set_postfix(noise_free_cost_mean=f"{np.mean(costs):.4g}" if costs else "nan",
+                            min=f"{min(costs):.4g}" if costs else "nan")
+        bar.close()
 
-    if final_eval:
-        for gi, step in enumerate(steps):
-            st = put(_pad(host_states[gi], pads[gi]))
-            _, info = step(st, cparams[gi], keys_at(bases[gi], n_tells))
-            info = fetch(info)
-            hs = _pad(host_states[gi], pads[gi])
-            rows += row_dicts(n_tells + 1, hs.n_rollouts, hs.n_updates, info, labels[gi], final=True)
+        if final_eval:
+            for gi, step in enumerate(steps):
+                st = put(_pad(host_states[gi], pads[gi]))
+                _, info = step(st, cparams[gi], keys_at(bases[gi], n_tells))
+                info = fetch(info)
+                hs = _pad(host_states[gi], pads[gi])
+                rows += row_dicts(n_tells + 1, hs.n_rollouts, hs.n_updates, info, labels[gi], final=True)
+    except KeyboardInterrupt:
+        bar.close()
+        raise Interrupted(done, n_tells) from None
     timing["first_call_s"] = [t for t in timing["first_call_s"] if t is not None]
     return host_states, rows, timing
 

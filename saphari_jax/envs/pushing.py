@@ -72,8 +72,37 @@ def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = N
         spec.geom(g).mass = config.pusher_mass / 2.0
     if config.box_joint == "upright":
         _upright_box(spec, sc.box_friction)
+    if config.friction_drop > 0:
+        _stick_slip_actuator(spec, config)
     scenes.set_options(spec, config)
     return spec
+
+
+STICK_SLIP = "box_stick_slip"  # the actuator that lowers the box's friction once it slides
+
+
+def _stick_slip_actuator(spec: mujoco.MjSpec, config: PushingConfig) -> None:
+    """Adds the stick-slip force on the box along x2: +c v2 clipped to +-dF (`finish_model` sets c).
+
+    The contact friction is the static one (mu); the actuator pushes along the box's sliding
+    velocity with dF = friction_drop mu m g once |v2| > slip_speed, so the sliding friction is
+    mu m g - dF: static above kinetic, the drop MuJoCo's single coefficient does not model.
+    """
+    joint = "box_x2" if config.box_joint == "upright" else "box"
+    a = spec.add_actuator(name=STICK_SLIP, trntype=mujoco.mjtTrn.mjTRN_JOINT, target=joint)
+    a.gear = [1, 0, 0, 0, 0, 0] if config.box_joint == "upright" else [0, 1, 0, 0, 0, 0]
+    a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_FIXED, mujoco.mjtBias.mjBIAS_AFFINE
+    a.gainprm = np.zeros(10)  # the control has no effect: the force is the bias alone
+    df = config.friction_drop_force
+    a.forcelimited = True
+    a.forcerange = [-df, df]
+
+
+def finish_model(m: mujoco.MjModel, config: PushingConfig) -> mujoco.MjModel:
+    """Sets what the spec cannot carry into the compiled model: the stick-slip gain c = dF / slip_speed."""
+    if config.friction_drop > 0:
+        m.actuator_biasprm[m.actuator(STICK_SLIP).id, :3] = [0.0, 0.0, config.friction_drop_force / config.slip_speed]
+    return m
 
 
 def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = None) -> mujoco.MjModel:
@@ -94,7 +123,7 @@ def mj_model(config: PushingConfig = PushingConfig(), path: Path | str | None = 
       config: the task config.
       path: MJCF file; defaults to the shipped `assets/pushing.xml`.
     """
-    return mj_spec(config, path).compile()  # derived constants (invweight0, ...) follow the masses
+    return finish_model(mj_spec(config, path).compile(), config)  # derived constants follow the masses
 
 
 FOOT_RADIUS = 0.005  # m, the upright box's foot sphere
@@ -169,7 +198,14 @@ def make_env(config: PushingConfig = PushingConfig()) -> Env:
 
     `step(state, action)` uses `action.x_d`, `action.k` and `action.kappa_v` and ignores
     `action.command` (which it re-evaluates at every substep).
+
+    Raises:
+      TypeError: config is not a `PushingConfig`. ValueError: a field out of range, or the
+        precision does not match jax_enable_x64.
     """
+    if not isinstance(config, PushingConfig):
+        raise TypeError(f"pushing.make_env: config of type {type(config).__name__}; expected a PushingConfig "
+                        "(saphari_jax.envs.pushing.PushingConfig(...))")
     config.validate()
     x64 = jax.dtypes.canonicalize_dtype(jnp.float64) == jnp.float64  # honours jax.enable_x64()
     if (config.precision == "float64") != x64:

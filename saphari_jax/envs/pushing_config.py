@@ -24,3 +24,14 @@ class PushingConfig(scenes.SceneFields):
     box_joint: str = setting("free", "the pusher's box: free (a 6-dof box on the table) or upright (no tipping, "
                              "one foot contact: faster physics; README, 'Upright box'; see `mj_model`)",
                              choices=_BOX_JOINTS)
+    friction_drop: float = setting(0.0, "stick-slip: the box's sliding friction lies this fraction below its static "
+                                   "friction once it slides faster than slip_speed (0: one coefficient, as MuJoCo's)",
+                                   lo=0, hi=0.9)
+    slip_speed: float = setting(0.005, "box speed along x2 over which the friction falls from static to sliding",
+                                unit="m/s", lo=0, hi=1, lo_open=True, flag=False)
+
+    @property
+    def friction_drop_force(self) -> float:
+        """N, static minus sliding friction force of the box on the table (its weight as the normal load)."""
+        s = self.scene_spec
+        return self.friction_drop * s.box_friction * s.box_mass * 9.81

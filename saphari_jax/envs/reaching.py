@@ -43,7 +43,8 @@ import numpy as np
 
 from saphari_jax import modulation as mod
 from saphari_jax.costs import safe_norm
-from saphari_jax.engine.rollout import Action, Cost, Env, Obs, Policy, RolloutResult, rollout
+from saphari_jax.engine.rollout import rollout
+from saphari_jax.types import Action, Cost, Env, Obs, Policy, RolloutResult
 
 NEEDS_STATE_FEEDBACK = True  # see the module docstring; `ds_policy` carries the same flag
 

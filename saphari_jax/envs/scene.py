@@ -6,7 +6,7 @@ part of eq. (22), and that the compliant start (kappa = 400 N/m) "is hardly able
 exert enough force to overcome the inertia of the object and the friction". Two named
 scenes:
 
-* "edge" (the default): a 0.1 m x 0.1 m box, 0.3 m tall, of 0.5 kg with friction 0.5
+* "edge" (the default): a box 0.1 m x 0.2 m x 0.2 m (x1, x2, height) of 0.5 kg with friction 0.5
   (about 2.5 N to slide it), guided along the start-goal line by two fences 1 cm beside
   it; two more fences 3 cm beside the pusher keep the pusher in the box's lane. The box is
   taller than any explored pusher path can clear, the pusher cannot pass beside it, and it

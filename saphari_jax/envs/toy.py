@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from saphari_jax import _checks as chk
 from saphari_jax.costs import safe_norm
 from saphari_jax.types import Action, Cost, Env, Obs
 
@@ -22,10 +23,16 @@ T_VIA = 1.0  # s
 
 
 def make_env(duration: float = 2.0, dt: float = 0.01, mass: float = 1.0, n_substeps: int = 2) -> Env:
-    """Point mass, semi-implicit Euler at dt / n_substeps; state (x (2,), xd (2,)) in m, m/s."""
-    if not (mass > 0 and dt > 0 and duration >= dt and n_substeps >= 1):
-        raise ValueError(f"toy env: mass={mass} (> 0 kg), dt={dt} (> 0 s), duration={duration} "
-                         f"(>= dt), n_substeps={n_substeps} (>= 1)")
+    """Point mass, semi-implicit Euler at dt / n_substeps; state (x (2,), xd (2,)) in m, m/s.
+
+    Raises TypeError or ValueError for a wrong argument: duration >= dt > 0 s, mass > 0 kg,
+    n_substeps an int >= 1.
+    """
+    where = "toy.make_env"
+    chk.real(where, "dt", dt, 0.0, lo_open=True, unit="s", concrete=True)
+    chk.real(where, "duration", duration, float(dt), unit="s (at least dt)", concrete=True)
+    chk.real(where, "mass", mass, 0.0, lo_open=True, unit="kg")
+    chk.integer(where, "n_substeps", n_substeps, 1)
     h = dt / n_substeps
 
     def reset(key):
@@ -65,6 +72,9 @@ class ToyWeights(NamedTuple):
 
 
 def toy_weights(w_via=1e3, w_acc=1e-3, w_goal=1e3, w_move=1e2, r=1e-6) -> ToyWeights:
+    """The toy task's weights (finite, >= 0) with its via-point and goal."""
+    for name, v in (("w_via", w_via), ("w_acc", w_acc), ("w_goal", w_goal), ("w_move", w_move), ("r", r)):
+        chk.real_values("toy_weights", name, v, 0.0)
     a = jnp.asarray
     return ToyWeights(a(w_via), a(w_acc), a(w_goal), a(w_move), a(X_VIA), a(T_VIA), a(X_GOAL),
                       r * jnp.eye(2))

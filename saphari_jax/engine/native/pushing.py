@@ -55,10 +55,15 @@ def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> muj
         a = spec.add_actuator(name=f"stiff_{n}", trntype=mujoco.mjtTrn.mjTRN_TENDON, target=f"u_{n}")
         a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_AFFINE, mujoco.mjtBias.mjBIAS_NONE
         a.gainprm[:3] = [0.0, -1.0, 0.0]  # force = -ctrl * L_a
-    m = spec.compile()
-    if m.nu != NU:
-        raise RuntimeError(f"native_model: expected {NU} actuators, got {m.nu}")
+    m = pushing.finish_model(spec.compile(), config)
+    if m.nu != NU + n_scene(config):
+        raise RuntimeError(f"native_model: expected {NU + n_scene(config)} actuators, got {m.nu}")
     return m
+
+
+def n_scene(config: pushing.PushingConfig) -> int:
+    """Actuators of the scene itself (the stick-slip force), before the 12 impedance ones; their controls are 0."""
+    return int(config.friction_drop > 0)
 
 
 def impedance_controls(x_d, k, kappa_v, x0, gcomp) -> jax.Array:
@@ -98,9 +103,10 @@ class NativePushing:
         self._buf: dict = {}
 
     def controls(self, x_d: jax.Array, k: jax.Array, kappa_v: jax.Array) -> jax.Array:
-        """ctrl (12,) of one control step (traceable)."""
+        """ctrl (nu,) of one control step (traceable): the scene's actuators' zeros, then the 12 impedance ones."""
         dtype = jnp.result_type(x_d)
-        return impedance_controls(x_d, k, kappa_v, jnp.asarray(self.x0, dtype), jnp.asarray(self.gcomp, dtype))
+        ctrl = impedance_controls(x_d, k, kappa_v, jnp.asarray(self.x0, dtype), jnp.asarray(self.gcomp, dtype))
+        return jnp.concatenate([jnp.zeros((n_scene(self.config),), dtype), ctrl])
 
     def simulate(self, ctrl: np.ndarray) -> tuple[np.ndarray, None]:
         """Steps B rollouts: ctrl (B, N, 12) per control step -> (states (B, N * n_sub, nstate), None).

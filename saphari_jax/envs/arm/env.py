@@ -77,9 +77,13 @@ def make_env(config: ArmConfig = ArmConfig()) -> Env:
     uses `action.x_d`, `action.k` and `action.kappa_v` and ignores `action.command`.
 
     Raises:
+      TypeError: config is not an `ArmConfig`.
       ValueError: a config field is out of range, the precision does not match
         jax_enable_x64, or x_start / x_goal is outside the workspace.
     """
+    if not isinstance(config, ArmConfig):
+        raise TypeError(f"arm.make_env: config of type {type(config).__name__}; expected an ArmConfig "
+                        "(saphari_jax.envs.arm.ArmConfig(...))")
     config.validate()
     x64 = jax.dtypes.canonicalize_dtype(jnp.float64) == jnp.float64
     if (config.precision == "float64") != x64:
