@@ -2,6 +2,7 @@
 
     python -m benchmarks.probe_stiffness                      # every candidate, the default's seeds and rollouts
     python -m benchmarks.probe_stiffness --only default sym_proj_0.05 --seeds 0 1 --rollouts 200
+    python -m benchmarks.probe_stiffness --scaled                # what stiffness buys, no learning (seconds)
 
 Every candidate is a whole `saphari-jax push` run (its own folder under --out) whose learners run
 beside the same learners with the stiffness exploration off (`PushConfig.ablation`). Per candidate
@@ -11,6 +12,11 @@ noise only stiffens; sym_proj can soften), its 2 % factor, the box's load, and t
 stiffness from several demonstrations (PbD within [300, 500] N/m), and stick-slip (a box whose
 friction drops once it slides: `PushingConfig.friction_drop`). Writes
 benchmarks/results/probe_stiffness.json and .md.
+
+`--scaled` runs no learning: the 0.1 m/s ramp through the CDMP basis (`probe_scene`'s
+candidate) with its stiffness scaled by 1, 2 and 4 everywhere, in each scene, scored by the
+project's cost and split by phase (eq. 24's window, after it). It shows where stiffness pays
+under eqs. (22)-(24). Writes benchmarks/results/probe_stiffness_scaled.json.
 """
 
 from __future__ import annotations
@@ -55,9 +61,17 @@ def main() -> None:
     ap.add_argument("--out", default="results/probe_stiffness", help="folder of the runs (default: %(default)s)")
     ap.add_argument("--tag", default="", help="suffix of the result files")
     ap.add_argument("--results", default=str(OUT), help="folder of the result files (default: %(default)s)")
+    ap.add_argument("--append", action="store_true", help="keep the other candidates' rows of an earlier table")
+    ap.add_argument("--scaled", action="store_true", help="only the scaled-stiffness table (no learning)")
     args = ap.parse_args()
+    if args.scaled:
+        scaled(Path(args.results) / "probe_stiffness_scaled.json")
+        return
     names = args.only or list(CANDIDATES)
+    base = Path(args.results) / f"probe_stiffness{args.tag}"
     rows = []
+    if args.append and base.with_suffix(".json").exists():
+        rows = [r for r in json.loads(base.with_suffix(".json").read_text()) if r["candidate"] not in names]
     for name in names:
         over = dict(CANDIDATES[name])
         if args.seeds:
@@ -76,7 +90,61 @@ def main() -> None:
                      "software": report.software()})
         print(f"probe_stiffness: {name}: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {c['measured']}"
                                                      for c in claims) + f" ({wall:.0f} s)", flush=True)
-        write(rows, Path(args.results) / f"probe_stiffness{args.tag}")  # after every candidate: nothing lost
+        rows.sort(key=lambda r: list(CANDIDATES).index(r["candidate"]))
+        write(rows, base)  # after every candidate: nothing lost
+
+
+SCALED_SCENES = {"edge (0.5 kg, mu 0.5)": {}, "2 kg box": {"box_mass": 2.0}, "stick-slip (1 kg, mu 0.8 -> 0.4)": STICK_SLIP}
+
+
+def scaled(out: Path) -> list[dict]:
+    """Cost terms by phase of the 0.1 m/s ramp with its stiffness scaled (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from benchmarks.probe_scene import candidates
+    from experiments import push, report
+    from saphari_jax.basis import make_basis
+    from saphari_jax.cdmp import CDMPParams
+    from saphari_jax.costs import pushing_cost
+    from saphari_jax.engine.native import native_batched_rollout
+
+    rows = []
+    for scene, phys in SCALED_SCENES.items():
+        cfg = push.PushConfig(backend="native", physics=phys)
+        pcfg = cfg.physics_config()
+        basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
+        th = candidates(cfg, basis)["ramp_0.1"]
+        scales = (1.0, 2.0, 4.0)
+        params = CDMPParams(jnp.stack([th.theta_x] * 3)[:, None], jnp.stack([th.theta_p * a for a in scales])[:, None],
+                            jnp.stack([th.kappa_v] * 3))
+        w = push.make_weights(cfg, jnp.float64)
+        res = native_batched_rollout(pcfg, basis, pushing_cost("force"), trace=True)(
+            params, w, jax.random.split(jax.random.key(0), 3))
+        met = jax.device_get(res.metrics)
+        t = np.asarray(res.trace.obs.t[0])
+        masks = report.phase_masks(t, push.target_window(cfg))
+        for i, a in enumerate(scales):
+            r = {"scene": scene, "physics": phys, "stiffness_scale": a, "total": float(res.phi[i])}
+            for ph in ("window", "after"):
+                mk = masks[ph]
+                r[f"{ph}_gain"] = float(w.w_gain * met["k_eig"][i][mk].sum())
+                r[f"{ph}_ext"] = float(w.w_ext * met["f_ext"][i][mk].sum())
+                r[f"{ph}_vel"] = float(w.w_vel * met["vel_err"][i][mk].sum())
+                r[f"{ph}_acc"] = float(w.w_acc * met["acc"][i][mk].sum())
+                r["total"] += r[f"{ph}_gain"] + r[f"{ph}_ext"] + r[f"{ph}_vel"] + r[f"{ph}_acc"]
+            v2 = np.asarray(res.trace.obs.xd[i, :, 1])
+            r["window_speed_err"] = float(np.mean(np.abs(v2[masks["window"]] - cfg.v_target)))
+            rows.append(r)
+            print(f"probe_stiffness --scaled: {scene} K x{a:g}: total {r['total']:.4g}; window: gain "
+                  f"{r['window_gain']:.3g} ext {r['window_ext']:.3g} vel {r['window_vel']:.3g}; after: gain "
+                  f"{r['after_gain']:.3g} ext {r['after_ext']:.3g}; window |v2 - 0.1| {r['window_speed_err']:.4f} m/s",
+                  flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"software": report.software(), "rows": rows}, indent=1))
+    return rows
 
 
 def write(rows: list, base: Path) -> None:

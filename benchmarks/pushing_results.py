@@ -20,7 +20,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 KEEP = ("metrics.json", "claims.md", "summary.json", "updates.csv", "config.json", "learning_curve.png",
-        "velocity.png", "ext_force.png", "ext_torque.png", "stiffness.png", "learning_curves.png", "final_cost.png")
+        "velocity.png", "ext_force.png", "ext_torque.png", "stiffness.png", "learning_curves.png", "final_cost.png",
+        "push.mp4")
 # name -> saphari-jax arguments (the embedded defaults unless stated)
 RUNS = {
     "push_native": ["push", "--backend", "native"],

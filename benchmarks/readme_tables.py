@@ -4,7 +4,8 @@
     python -m benchmarks.readme_tables --check  # exit 1 if README.md is not up to date
 
 A table sits between `<!-- table:NAME -->` and `<!-- /table -->`; NAME is a function below.
-Its inputs: benchmarks/results/probe_scene*.json (`python -m benchmarks.probe_scene [--grid]`)
+Its inputs: benchmarks/results/probe_scene*.json (`python -m benchmarks.probe_scene [--grid]`),
+benchmarks/results/probe_stiffness*.json (`python -m benchmarks.probe_stiffness [--scaled]`)
 and benchmarks/results/pushing/*/ (`python -m benchmarks.pushing_results`).
 """
 
@@ -190,7 +191,31 @@ def warm_start() -> str:
         "rollouts, 2 random seeds.")
 
 
-TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start)}
+def stiffness_probe() -> str:
+    """Every claim per candidate setting, each run with its attractor-only ablation (`probe_stiffness.json`)."""
+    from benchmarks.probe_stiffness import SHORT
+
+    rows = _load(RES / "probe_stiffness.json") or []
+    out = []
+    for r in rows:
+        over = json.dumps(r["overrides"]) if r["overrides"] else "(the default)"
+        cells = [f"{'**pass**' if c['pass'] else 'fail'}: {c['measured']}" for c in r["claims"]]
+        out.append([r["candidate"], over] + cells + [f"{r['wall_s']:.0f}"])
+    return _md(["candidate", "overrides"] + [SHORT[i] for i in range(len(SHORT))] + ["run time [s]"], out)
+
+
+def stiffness_scaled() -> str:
+    """What stiffness buys with no learning: the 0.1 m/s ramp, K scaled (`probe_stiffness_scaled.json`)."""
+    d = _load(RES / "probe_stiffness_scaled.json") or {"rows": []}
+    out = [[r["scene"], f"{r['stiffness_scale']:g}", f"{r['total']:.4g}", f"{r['window_gain']:.3g}",
+            f"{r['window_ext']:.3g}", f"{r['window_vel']:.3g}", f"{r['after_gain']:.3g}", f"{r['after_ext']:.3g}",
+            f"{r['window_speed_err']:.4f}"] for r in d["rows"]]
+    return _md(["scene", "K scale", "cost S(τ₀)", "window: w_gain term", "window: w_ext term", "window: w_vel term",
+                "after: w_gain term", "after: w_ext term", "window \|v₂ − 0.1\| [m/s]"], out)
+
+
+TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,
+                                  stiffness_probe, stiffness_scaled)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 
