@@ -211,7 +211,7 @@ def stiffness_scaled() -> str:
             f"{r['window_ext']:.3g}", f"{r['window_vel']:.3g}", f"{r['after_gain']:.3g}", f"{r['after_ext']:.3g}",
             f"{r['window_speed_err']:.4f}"] for r in d["rows"]]
     return _md(["scene", "K scale", "cost S(τ₀)", "window: w_gain term", "window: w_ext term", "window: w_vel term",
-                "after: w_gain term", "after: w_ext term", "window \|v₂ − 0.1\| [m/s]"], out)
+                "after: w_gain term", "after: w_ext term", "window \\|v₂ − 0.1\\| [m/s]"], out)
 
 
 TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,

@@ -71,31 +71,58 @@ TAG = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="benchmarks/results", help="output folder (default: %(default)s)")
-    p.add_argument("--tag", default=None, help="file stem: bench_<tag>.json/.md (default: backend name, e.g. cpu); "
-                   "letters, digits, '_', '-' and '.'")
+    p.add_argument("--tag", default=None, help="the files are named bench_TAG.json and bench_TAG.md (default: the "
+                   "device kind, e.g. cpu or gpu); letters, digits, '_', '-' and '.'")
     p.add_argument("--overwrite", action="store_true",
                    help="replace bench_<tag>.json/.md of an earlier run in --out (without it they are refused)")
     p.add_argument("--precision", choices=["float32", "float64"], default=None,
-                   help="MJX precision (default: float32 on GPU, float64 on CPU)")
-    p.add_argument("--batches", type=int, nargs="+", default=None, help="MJX batch sizes")
-    p.add_argument("--native-batches", type=int, nargs="+", default=[1, 2, 8, 32],
-                   help="native (mujoco.rollout) batch sizes")
-    p.add_argument("--variants", nargs="+", default=None, choices=sorted(VARIANTS),
-                   help="solver presets for (a)/(b) (default: default fast, plus upright_fast_pyramidal_ls2 on GPU)")
-    p.add_argument("--duration", type=float, default=None, help="s simulated per timed (a)/(b) call")
-    p.add_argument("--learners", type=int, nargs="+", default=None, help="S learners for (c)")
-    p.add_argument("--update-duration", type=float, default=10.0, help="s simulated per rollout in (c)")
-    p.add_argument("--update-variant", choices=sorted(VARIANTS), default=None,
-                   help="solver preset of (c) (default: fast on GPU, default on CPU)")
-    p.add_argument("--update-k", type=int, default=10, help="K rollouts per update in (c)")
-    p.add_argument("--update-reuse", type=int, default=5, help="sigma reused rollouts in (c)")
-    p.add_argument("--scaling-k", type=int, nargs="+", default=None, help="K of the scaling table")
-    p.add_argument("--scaling-n", type=int, nargs="+", default=None, help="N (control steps) of the scaling table")
-    p.add_argument("--arm-batches", type=int, nargs="*", default=None,
-                   help="MJX batch sizes of the 7-DoF arm (default: none on CPU, where MJX runs it at "
-                        "~100 steps/s, 4096 on GPU); its native backend runs at --native-batches")
-    p.add_argument("--repeats", type=int, default=2, help="timed calls per figure (best is kept)")
-    p.add_argument("--skip", nargs="*", default=[], choices=SKIPS, help="parts to leave out")
+                   help="number precision of the MJX physics (default: float32 on a GPU, float64 on a CPU)")
+    p.add_argument("--batches", type=int, nargs="+", default=None, metavar="B",
+                   help="how many rollouts MJX runs at once, one or more sizes to measure")
+    p.add_argument("--native-batches", type=int, nargs="+", default=[1, 2, 8, 32], metavar="B",
+                   help="the same for MuJoCo in C (default: 1 2 8 32)")
+    p.add_argument("--variants", nargs="+", default=None, choices=sorted(VARIANTS), metavar="NAME",
+                   help="solver settings to measure parts (a) and (b) with, one or more of "
+                        + config.one_of(sorted(VARIANTS)) + " (default: default and fast, and "
+                        "upright_fast_pyramidal_ls2 on a GPU)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds simulated per timed call of parts (a) and (b)")
+    p.add_argument("--learners", type=int, nargs="+", default=None, metavar="S",
+                   help="how many learners part (c) updates at once, one or more numbers")
+    p.add_argument("--update-duration", type=float, default=10.0, metavar="S",
+                   help="seconds simulated per rollout in part (c) (default: %(default)s)")
+    p.add_argument("--update-variant", choices=sorted(VARIANTS), default=None, metavar="NAME",
+                   help="solver settings of part (c), one of the --variants names (default: fast on a GPU, "
+                        "default on a CPU)")
+    p.add_argument("--update-k", type=int, default=10, metavar="K",
+                   help="rollouts per update in part (c) (default: %(default)s)")
+    p.add_argument("--update-reuse", type=int, default=5, metavar="N",
+                   help="of those, how many the update reuses from the previous one (default: %(default)s)")
+    p.add_argument("--scaling-k", type=int, nargs="+", default=None, metavar="K",
+                   help="rollouts at once in the scaling table, one or more numbers")
+    p.add_argument("--scaling-n", type=int, nargs="+", default=None, metavar="N",
+                   help="control steps (10 ms each) per rollout in the scaling table, one or more numbers")
+    p.add_argument("--arm-batches", type=int, nargs="*", default=None, metavar="B",
+                   help="how many rollouts of the 7-joint arm MJX runs at once (default: none on a CPU, where "
+                        "MJX runs it at about 100 steps/s, 4096 on a GPU); MuJoCo in C runs it at "
+                        "--native-batches")
+    p.add_argument("--repeats", type=int, default=2,
+                   help="timed calls per figure, the best kept (default: %(default)s)")
+    p.add_argument("--skip", nargs="*", default=[], choices=SKIPS, metavar="PART",
+                   help="parts to leave out, any of " + config.one_of(SKIPS).replace(" or ", " and "))
+    p.description = (
+        "throughput of the pushing task on every backend -> JSON + Markdown. Measured in one run:\n"
+        "  (a) MJX physics alone, replaying recorded controls\n"
+        "  (b) the whole pushing step on MJX: policy, impedance controller, physics, costs\n"
+        "  (c) whole C-PI2 updates of several learners at once, on MJX and on MuJoCo in C\n"
+        "  (d) MuJoCo in C stepped from a Python loop: the baseline of the rest\n"
+        "  (e) MuJoCo in C with the controller inside it, on 1 and on all CPU threads\n"
+        "Speeds are physics steps per second, summed over the rollouts run at once.")
+    p.epilog = ("examples:\n  saphari-jax bench --tag cpu\n      the CPU defaults, into "
+                "benchmarks/results/bench_cpu.json and .md\n  saphari-jax bench --tag gpu --batches 4096 32768 "
+                "131072\n      MJX at three batch sizes on a GPU\n  saphari-jax bench --tag quick --skip arm "
+                "scaling accuracy --repeats 1\n      a shorter run\n")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
 # --------------------------------------------------------------------------- input checks

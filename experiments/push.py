@@ -29,6 +29,9 @@ from saphari_jax.engine import parallel
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
 BACKENDS = ("auto", "mjx", "native")
 MAX_ROLLOUTS = 100_000  # per learner
+# cost weights are at most this (the paper's largest is 7e5): far beyond it a rollout's summed cost
+# overflows, and every update is then skipped
+MAX_WEIGHT = 1e12
 # the pusher's physics on a GPU (`PushConfig.gpu_preset`): float32 and the fast solver, kept only while
 # `physics_check` finds the box within BOX_TOL of MuJoCo C float64 with the default solver
 GPU_PRESET = {"precision": "float32", "iterations": 2, "ls_iterations": 2, "cone": "pyramidal"}
@@ -39,6 +42,7 @@ OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_c
 
 
 SWEEP = dict(sweep=True)  # a sweep axis: the value lives in the learner's arrays (no recompile)
+K_DEFAULT, SIGMA_DEFAULT = 10, 5  # rollouts per update, and of them reused from the previous update
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,53 +53,71 @@ class PushConfig:
     declaration is its check, its `--flag` on `push` and `sweep`, and its JSON key.
     """
 
-    seeds: tuple = setting((0, 1, 2, 3, 4), "random seeds, one whole learner each (demonstration, noise)",
+    seeds: tuple = setting((0, 1, 2, 3, 4), "random seeds: one learner each, with its own demonstration and noise",
                            kind="ints", lo=0, hi=inputs.MAX_SEED)
     # the paper's Fig. 3 is after 150; 1000 are needed to reach it here (README, 'Where the limit lies')
-    total_rollouts: int = setting(1000, "rollouts per learner, K + k (K - sigma) for an int k", kind="int",
-                                  lo=2, hi=MAX_ROLLOUTS, aliases=("--rollouts",))
-    n_rollouts: int = setting(10, "K, rollouts per update", kind="int", lo=2, hi=MAX_ROLLOUTS)
-    n_reuse: int = setting(5, "sigma, rollouts reused from the previous update", kind="int", lo=0, hi=MAX_ROLLOUTS)
-    xi_x: float = setting(0.04, "attractor exploration std (the paper: 0.01; README, 'Where the limit lies')",
-                          unit="m", lo=0, hi=1, **SWEEP)
-    p_factor: float = setting(0.02, "stiffness exploration std / initial stiffness", lo=0, hi=1, **SWEEP)
-    decay: float = setting(0.99, "per-update noise decay", lo=0, hi=1, lo_open=True, **SWEEP)
-    h_lambda: float = setting(10.0, "sensitivity regulation h_lambda of eq. (17) (the paper does not give it; "
-                              "PI2's 10)", lo=0, hi=1e3, lo_open=True, **SWEEP)
-    noise_model: str = setting("psd", "stiffness exploration: psd (the paper's) or sym_proj",
-                               choices=("psd", "sym_proj"), **SWEEP)
-    per_step_noise: bool = setting(False, "new noise every step (the paper holds it over a rollout)", kind="bool")
+    total_rollouts: int = setting(1000, f"rollouts per learner: {K_DEFAULT} in the first update, "
+                                  f"{K_DEFAULT - SIGMA_DEFAULT} new ones in each next, so {K_DEFAULT} plus a multiple "
+                                  f"of {K_DEFAULT - SIGMA_DEFAULT}, e.g. 150 or 1000", kind="int", lo=2,
+                                  hi=MAX_ROLLOUTS, aliases=("--rollouts",))
+    n_rollouts: int = setting(K_DEFAULT, "rollouts per update (the paper's K)", kind="int", lo=2, hi=MAX_ROLLOUTS)
+    n_reuse: int = setting(SIGMA_DEFAULT, "of those, the best of the previous update reused (the paper's sigma; "
+                           "--n-rollouts minus this must divide --n-rollouts)", kind="int", lo=0, hi=MAX_ROLLOUTS)
+    xi_x: float = setting(0.04, "exploration noise of the attractor points, a standard deviation (the paper "
+                          "uses 0.01; README, 'Where the limit lies')", unit="m", lo=0, hi=1, **SWEEP)
+    p_factor: float = setting(0.02, "exploration noise of the stiffness, a standard deviation as a fraction of the "
+                              "initial stiffness (0: attractors only)", lo=0, hi=1, **SWEEP)
+    decay: float = setting(0.99, "the exploration noise is multiplied by this after every update", lo=0, hi=1,
+                           lo_open=True, **SWEEP)
+    h_lambda: float = setting(10.0, "how strongly an update favours the cheapest rollouts (h of eq. 17; the paper "
+                              "does not give it, PI2 uses 10)", lo=0, hi=1e3, lo_open=True, **SWEEP)
+    noise_model: str = setting("psd", "how the stiffness noise is drawn: psd (the paper's, a random positive "
+                               "definite matrix) or sym_proj (a random symmetric matrix, the result projected "
+                               "back to positive definite)", choices=("psd", "sym_proj"), **SWEEP)
+    per_step_noise: bool = setting(False, "draw new noise at every time step (the paper keeps one draw for the "
+                                   "whole rollout)", kind="bool")
     ablation: bool = setting(True, "also learn every random seed with the stiffness exploration off (attractors "
-                             "only: p_factor 0), same demonstrations, noise and rollouts, to check that C-PI2 "
+                             "only: --p-factor 0), same demonstrations, noise and rollouts, to check that C-PI2 "
                              "needs its stiffness learning", kind="bool")
-    n_basis: int = setting(10, "p, Gaussian basis functions", kind="int", lo=3, hi=1000)
-    basis_variance: float = setting(0.3, "Sigma^T, basis width", unit="s^2", lo=1e-6, hi=100)
-    kappa_init: float = setting(400.0, "initial stiffness (single demonstration)", unit="N/m", lo=0, hi=1e5)
-    n_demos: int = setting(1, "demonstrations per random seed; several set the initial stiffness from their "
-                           "spread, within [300, 500] N/m as the paper's PbD", kind="int", lo=1, hi=100)
-    kappa_v: float = setting(40.0, "damping", unit="N s/m", lo=0, hi=1e4)
+    n_basis: int = setting(10, "Gaussian basis functions of the movement primitive (the paper's p)", kind="int",
+                           lo=3, hi=1000)
+    basis_variance: float = setting(0.3, "width of each basis function, a variance in time (the paper's Sigma^T)",
+                                    unit="s^2", lo=1e-6, hi=100)
+    kappa_init: float = setting(400.0, "initial stiffness (with one demonstration)", unit="N/m", lo=0, hi=1e5)
+    n_demos: int = setting(1, "demonstrations per random seed; with several, the initial stiffness comes from "
+                           "how much they differ, between 300 and 500 N/m as in the paper", kind="int", lo=1, hi=100)
+    kappa_v: float = setting(40.0, "damping of the impedance controller", unit="N s/m", lo=0, hi=1e4)
     demo_t_start: float = setting(0.5, "planned start of the movement: the demonstration starts and eq. (24)'s "
                                   "window opens", unit="s", lo=0, hi=100)
-    demo_t_move: float = setting(4.5, "demonstration reach duration (about 0.1 m/s over 0.44 m)", unit="s",
+    demo_t_move: float = setting(4.5, "how long the demonstrated reach takes (about 0.1 m/s over 0.44 m)", unit="s",
                                  lo=1e-3, hi=100)
-    w_acc: float = setting(1e3, "eq. (22) weight on ||xdd||", unit="per m/s^2", lo=0, **SWEEP)
-    w_gain: float = setting(5.0, "eq. (22) weight on the sum of stiffness eigenvalues", unit="per N/m", lo=0, **SWEEP)
-    w_ext: float = setting(8e3, "eq. (22) weight on ||T_ext||", unit="per N (pusher) or N m (arm)", lo=0, **SWEEP)
-    w_vel: float = setting(7e5, "eqs. (22), (24) weight on the velocity error g", unit="per m/s", lo=0, **SWEEP)
-    w_move: float = setting(5e4, "eq. (23) weight on the final ||xd||", unit="per m/s", lo=0, **SWEEP)
-    w_goal: float = setting(5e5, "eq. (23) weight on the final goal distance", unit="per m", lo=0, **SWEEP)
+    w_acc: float = setting(1e3, "eq. (22) weight on the acceleration ||xdd||", unit="per m/s^2",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    w_gain: float = setting(5.0, "eq. (22) weight on the sum of stiffness eigenvalues", unit="per N/m",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    w_ext: float = setting(8e3, "eq. (22) weight on the external force or torque ||T_ext||",
+                           unit="per N (pusher) or N m (arm)",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    w_vel: float = setting(7e5, "eqs. (22), (24) weight on the velocity error", unit="per m/s",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    w_move: float = setting(5e4, "eq. (23) weight on the final speed ||xd||", unit="per m/s",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    w_goal: float = setting(5e5, "eq. (23) weight on the final goal distance", unit="per m",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
     w_obj: float = setting(0.0, "weight of the final box distance from where a pusher resting at the goal "
-                           "leaves it; 0 = the paper's cost, which never mentions the box", unit="per m", lo=0, **SWEEP)
-    v_target: float = setting(0.1, "target speed in x2 of eq. (24)", unit="m/s", lo=0, hi=10, **SWEEP)
-    target: str = setting("window", "eq. (24): v_target during the planned movement (window) or while the "
-                          "end-effector is short of the goal (short_of_goal)", choices=("window", "short_of_goal"))
-    robot: str = setting("pusher", "pusher (floating, fast) or arm (7-DoF, T_ext from joint torques)",
-                         choices=tuple(sorted(ROBOTS)))
-    backend: str = setting("auto", "auto (native when JAX's default device is a CPU, else mjx), mjx (any "
-                           "device) or native (MuJoCo C across CPU threads)", choices=BACKENDS)
-    gpu_preset: bool = setting(True, "with backend mjx on a GPU, run the pusher in float32 with the fast solver "
-                               "where no physics field says otherwise, while its physics check against MuJoCo C "
-                               "float64 holds", kind="bool")
+                           "leaves it; 0 = the paper's cost, which never mentions the box", unit="per m",
+                          lo=0, hi=MAX_WEIGHT, **SWEEP)
+    v_target: float = setting(0.1, "target speed along x2 (eq. 24)", unit="m/s", lo=0, hi=10, **SWEEP)
+    target: str = setting("window", "when eq. (24) asks for the target speed: during the planned movement "
+                          "(window) or while the end-effector is short of the goal (short_of_goal)",
+                          choices=("window", "short_of_goal"))
+    robot: str = setting("pusher", "pusher (a floating end-effector, fast) or arm (a 7-joint arm; the external "
+                         "torques come from its joint torques)", choices=tuple(sorted(ROBOTS)))
+    backend: str = setting("auto", "the physics engine: native (MuJoCo in C on the CPU's cores), mjx (MuJoCo "
+                           "in JAX, for a GPU) or auto (native on a CPU, else mjx)", choices=BACKENDS)
+    gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with a faster solver, kept "
+                               "only while the box lands within 1 cm of where float64 MuJoCo in C puts it",
+                               kind="bool")
     physics: dict = setting({}, "PushingConfig (pusher) or ArmConfig (arm) overrides", kind="object", flag=False)
 
     @classmethod
@@ -122,7 +144,15 @@ class PushConfig:
         if self.backend == "native" and self.physics.get("controller", "actuators") != "actuators":
             config.refuse("physics.controller", self.physics["controller"], "'actuators' on backend 'native' (the "
                           "impedance inside MuJoCo; 'projected' needs backend mjx)")
-        self.physics_config()  # validates the physics overrides
+        pcfg = self.physics_config()  # validates the physics overrides
+        duration = pcfg.duration
+        if self.demo_t_start >= duration - pcfg.dt:  # no sample in eq. (24)'s window: every window metric empty
+            config.refuse("demo_t_start", self.demo_t_start, f"less than the rollout's {duration:g} s less one control "
+                          f"period ({pcfg.dt:g} s): the demonstration and eq. (24)'s window start then, inside the "
+                          "rollout")
+        if resolve_backend(self.backend) == "native" and self.robot == "pusher" and pcfg.precision != "float64":
+            config.refuse("physics.precision", pcfg.precision, "float64 on the native backend (MuJoCo C computes in "
+                          "float64); float32 runs on --backend mjx")
         return self
 
     def hyper(self, dtype=None):
@@ -180,10 +210,8 @@ class PushConfig:
 
     def preset_applies(self) -> bool:
         """`GPU_PRESET` is merged: the pusher on MJX on a GPU, gpu_preset on, no preset key set in physics."""
-        import jax
-
         return (self.gpu_preset and self.robot == "pusher" and resolve_backend(self.backend) == "mjx"
-                and jax.default_backend() == "gpu" and not set(GPU_PRESET) & set(self.physics))
+                and on_gpu() and not set(GPU_PRESET) & set(self.physics))
 
     def uses_preset(self) -> bool:
         """A resolved config running the GPU preset (every preset key at its preset value)."""
@@ -197,6 +225,13 @@ class PushConfig:
 
 # the fields a sweep may vary (declared with SWEEP): CPI2Hyper and PushingWeights values (arrays), noise_model
 SWEEPABLE = tuple(k for k, s in config.settings(PushConfig).items() if s.sweep)
+
+
+def on_gpu() -> bool:
+    """JAX's default device is a GPU: where the GPU preset applies (tests force it on a CPU)."""
+    import jax
+
+    return jax.default_backend() == "gpu"
 
 
 def resolve_backend(backend: str) -> str:
@@ -240,7 +275,8 @@ def merge(d: dict, flags: dict) -> dict:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/push", help="results folder (default: %(default)s)")
-    p.add_argument("--config", help="JSON file of PushConfig fields overriding the embedded defaults")
+    p.add_argument("--config", metavar="FILE", help="JSON file of settings (the keys --print-config shows) "
+                   "over the built-in defaults; flags given beside it win")
     add_config_flags(p)
     add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -248,7 +284,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "video, for each random seed")
     p.add_argument("--no-video", action="store_true", help="do not render push.mp4 (the initial and the learned "
                    "policy of the first random seed, side by side)")
-    p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
+    p.add_argument("--print-config", action="store_true", help="print the settings this run would use, as JSON "
+                   "for --config, and exit")
+    p.epilog = EXAMPLES
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+
+
+EXAMPLES = """examples:
+  saphari-jax push
+      the default run: 5 random seeds, 1000 rollouts each, into results/push
+  saphari-jax push --seeds 0 1 2 --rollouts 150 --xi-x 0.01
+      the paper's settings (3 random seeds, 150 rollouts, xi_x 0.01 m)
+  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try
+      a quick try (about half a minute)
+  saphari-jax push --robot arm --backend native
+      the 7-joint arm instead of the floating pusher
+  saphari-jax push --resume
+      continue an interrupted run in results/push from its checkpoint
+  saphari-jax push --print-config > my.json
+  saphari-jax push --config my.json --out results/mine
+      edit the settings in a file, then run them
+"""
 
 
 def add_folder_arguments(p: argparse.ArgumentParser) -> None:
@@ -401,11 +457,13 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     cfg = cfg.resolved().validate()
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learner_labels()), n_tells=cfg.n_tells)
+    if resume and resume_from is None:
+        print(f"push: --resume: {out} holds no checkpoint; starting a new run", file=sys.stderr)
     if resume_from is not None and inputs.updates_done(resume_from) == cfg.n_tells:
         metrics = report.finished_push(out, cfg.to_dict())
         if metrics is not None:
             print(f"push: the run in {out} finished earlier ({cfg.n_tells} updates); its results:")
-            report.print_push(metrics, out)
+            report.print_push(metrics, out, wrote=False)
             return 0
     os.makedirs(out, exist_ok=True)
     t_start = time.perf_counter()

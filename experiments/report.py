@@ -11,6 +11,7 @@ import csv
 import json
 import math
 import os
+import re
 
 import numpy as np
 
@@ -67,6 +68,48 @@ def ci95(x, axis=0) -> np.ndarray:
     return t * np.std(x, axis=axis, ddof=1) / math.sqrt(n)
 
 
+def bootstrap_ci(y, level: float = 0.95, n_boot: int = 1000, seed: int = 0):
+    """(lo, hi): percentile bootstrap CI of the mean over the first axis (random seeds), or None for
+    fewer than 2. It lies within the values' range: a non-negative quantity keeps a non-negative band."""
+    y = np.asarray(y, float)
+    n = y.shape[0]
+    if n < 2:
+        return None
+    counts = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=n_boot)  # (B, S)
+    means = np.tensordot(counts / n, y, axes=1)  # (B, ...)
+    q = 100 * (1 - level) / 2
+    return np.percentile(means, q, axis=0), np.percentile(means, 100 - q, axis=0)
+
+
+def strict_json(obj):
+    """`obj` with NumPy values as Python ones and non-finite floats as None, recursively: what
+    `json.dumps(..., allow_nan=False)` writes as strict JSON (null, never NaN or Infinity)."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict_json(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: str, obj, **kw) -> None:
+    """Writes `obj` to `path` as strict JSON (`strict_json`), indented."""
+    with open(path, "w") as f:
+        json.dump(strict_json(obj), f, indent=1, allow_nan=False, **kw)
+
+
+def _phase_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per random seed mean of x (S, N, ...) over the steps in mask (N,); NaN where the phase has none."""
+    if not mask.any():
+        return np.full((x.shape[0],) + x.shape[2:], np.nan)
+    return np.mean(x[:, mask], 1)
+
+
 def phase_masks(t: np.ndarray, window: tuple[float, float]) -> dict:
     """name -> (N,) bool over the observation times t (s)."""
     win = (t >= window[0]) & (t <= window[1])
@@ -95,13 +138,13 @@ def rollout_summary(res, window, v_target: float, x_obj_ref=None, push_dir=None)
     k_across = np.einsum("i,snij,j->sn", u_across, kmat, u_across)
     out = {}
     for name, mk in phase_masks(t, window).items():
-        out[f"{name}_speed_err"] = np.mean(np.abs(v2[:, mk] - (v_target if name == "window" else 0.0)), 1)
-        out[f"{name}_f_ext_mean"] = np.mean(f[:, mk], 1)
-        out[f"{name}_k_eig_max_mean"] = np.mean(k[:, mk, -1], 1)
-        out[f"{name}_k_along_mean"] = np.mean(k_along[:, mk], 1)
-        out[f"{name}_k_across_mean"] = np.mean(k_across[:, mk], 1)
+        out[f"{name}_speed_err"] = _phase_mean(np.abs(v2 - (v_target if name == "window" else 0.0)), mk)
+        out[f"{name}_f_ext_mean"] = _phase_mean(f, mk)
+        out[f"{name}_k_eig_max_mean"] = _phase_mean(k[..., -1], mk)
+        out[f"{name}_k_along_mean"] = _phase_mean(k_along, mk)
+        out[f"{name}_k_across_mean"] = _phase_mean(k_across, mk)
         if "tau_ext" in res.metrics:
-            out[f"{name}_tau_ext_mean"] = np.mean(np.asarray(res.metrics["tau_ext"])[:, mk], 1)
+            out[f"{name}_tau_ext_mean"] = _phase_mean(np.asarray(res.metrics["tau_ext"]), mk)
     out["whole_speed_err"] = np.mean(np.abs(v2 - np.where(phase_masks(t, window)["window"], v_target, 0.0)), 1)
     out["peak_v2"] = np.max(v2, 1)
     out["cost_vel_err_mean"] = np.mean(np.asarray(res.metrics["vel_err"]), 1)
@@ -196,24 +239,29 @@ def claims_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def band(ax, t, y, color, label):
-    """Mean over random seeds with a 95 % CI band (no band, and said so, for one seed)."""
+CI_LABEL = "95 % CI of the mean (bootstrap)"
+
+
+def band(ax, t, y, color, label) -> None:
+    """Mean over random seeds (line) and its 95 % bootstrap CI (band), each named for the legend;
+    one seed: the line alone, labelled so."""
     y = np.asarray(y, float)
-    mean = np.mean(y, 0)
     n = y.shape[0]
-    if n >= 2:
-        ax.plot(t, mean, color=color, lw=1.2, label=f"{label}: mean of {n} random seeds")
-        ci = ci95(y, 0)
-        ax.fill_between(t, mean - ci, mean + ci, color=color, alpha=0.2, lw=0)
-    else:
-        ax.plot(t, mean, color=color, lw=1.2, label=f"{label} (1 random seed, no band)")
+    ci = bootstrap_ci(y)
+    if ci is None:
+        ax.plot(t, y[0], color=color, lw=1.2, label=f"{label} (1 random seed, no band)")
+        return
+    ax.fill_between(t, *ci, color=color, alpha=0.2, lw=0, label=f"{label}: {CI_LABEL}")
+    ax.plot(t, np.mean(y, 0), color=color, lw=1.2, label=f"{label}: mean of {n} random seeds")
 
 
-def trace_figures(out: str, t, r0, r1, seeds, total_rollouts: int, v_target: float, window,
-                  per_seed: bool = False) -> list[str]:
-    """Figs. 3-4 and the stiffness eigenvalues: initial vs learned, mean and 95 % CI over random seeds."""
-    from matplotlib.figure import Figure
+def legend_below(fig, ncols: int = 2) -> None:
+    """One legend for the figure, under its axes (a constrained-layout figure): it covers no data."""
+    fig.legend(loc="outside lower center", ncols=ncols, fontsize=7, frameon=False)
 
+
+def trace_series(r0) -> list[tuple]:
+    """(name, trace of a RolloutResult -> (S, N) array, y label, title) of every trace figure."""
     series = [
         ("velocity", lambda r: np.asarray(r.trace.obs.xd[..., 1]), "x2 velocity [m/s]",
          "Fig. 3: end-effector velocity in x2"),
@@ -225,51 +273,70 @@ def trace_figures(out: str, t, r0, r1, seeds, total_rollouts: int, v_target: flo
     if "tau_ext" in r0.metrics:
         series.insert(2, ("ext_torque", lambda r: np.asarray(r.metrics["tau_ext"]), "|T_ext| [N m]",
                           "Fig. 4: estimated external joint torques"))
+    return series
+
+
+def trace_figure(t, y0, y1, ylabel: str, title: str, total_rollouts: int, window, v_target=None):
+    """One trace figure: initial (y0) and learned (y1) (S, N) traces over t (N,) s, mean and 95 %
+    bootstrap CI over random seeds, eq. (24)'s window shaded, the target speed where given."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    ax = fig.subplots()
+    ax.axvspan(window[0], window[1], color="0.92", lw=0, label="planned movement (eq. 24 window)")
+    band(ax, t, y0, "C0", "initial (demonstration)")
+    band(ax, t, y1, "C3", f"after C-PI² ({total_rollouts} rollouts)")
+    if v_target is not None:
+        tgt = np.where((t >= window[0]) & (t <= window[1]), v_target, 0.0)
+        ax.plot(t, tgt, color="C2", ls="--", lw=1, label=f"target {v_target} m/s (eq. 24)")
+    ax.set(xlabel="t [s]", ylabel=ylabel, title=title)
+    legend_below(fig)
+    return fig
+
+
+def trace_figures(out: str, t, r0, r1, seeds, total_rollouts: int, v_target: float, window,
+                  per_seed: bool = False) -> list[str]:
+    """Figs. 3-4 and the stiffness eigenvalues: initial vs learned, mean and 95 % CI over random seeds."""
     written = []
     groups = [("", slice(None), f"mean over {len(seeds)} random seeds" if len(seeds) > 1 else f"random seed {seeds[0]}")]
     if per_seed:
         groups += [(f"_seed{s}", slice(i, i + 1), f"random seed {s}") for i, s in enumerate(seeds)]
-    for name, fn, ylabel, title in series:
+    for name, fn, ylabel, title in trace_series(r0):
         y0, y1 = fn(r0), fn(r1)
         for suffix, sl, what in groups:
-            fig = Figure(figsize=(7, 3.6))
-            ax = fig.subplots()
-            ax.axvspan(window[0], window[1], color="0.92", lw=0, label="planned movement (eq. 24 window)")
-            band(ax, t, y0[sl], "C0", "initial (demonstration)")
-            band(ax, t, y1[sl], "C3", f"after C-PI² ({total_rollouts} rollouts)")
-            if name == "velocity":
-                tgt = np.where((t >= window[0]) & (t <= window[1]), v_target, 0.0)
-                ax.plot(t, tgt, color="C2", ls="--", lw=1, label=f"target {v_target} m/s (eq. 24)")
-            ax.set(xlabel="t [s]", ylabel=ylabel, title=f"{title} ({what})")
-            ax.legend(loc="upper right", fontsize=7)
-            fig.tight_layout()
+            fig = trace_figure(t, y0[sl], y1[sl], ylabel, f"{title} ({what})", total_rollouts, window,
+                               v_target if name == "velocity" else None)
             path = os.path.join(out, f"{name}{suffix}.png")
             fig.savefig(path, dpi=110)
             written.append(path)
     return written
 
 
-def learning_curve_figure(out: str, rolls, curve, seeds) -> str:
-    """Cost of the noise-free policy against rollouts: every random seed, mean and 95 % CI."""
+def learning_curve_plot(rolls, curve, seeds):
+    """The learning-curve Figure: cost of the noise-free policy against rollouts, every random seed,
+    their mean and its 95 % bootstrap CI."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4.6), layout="constrained")
     ax = fig.subplots()
-    for i in range(curve.shape[0]):
-        ax.plot(rolls, curve[i], color="0.7", lw=0.8)
-    mean = np.mean(curve, 0)
     n = curve.shape[0]
-    ax.plot(rolls, mean, "o-", ms=3, color="C3", label=f"mean over {n} random seed{'s' if n > 1 else ''}")
-    if n >= 2:
-        ci = ci95(curve, 0)
-        ax.fill_between(rolls, mean - ci, mean + ci, color="C3", alpha=0.2, label="95 % CI of the mean")
+    if n > 1:
+        for i in range(n):
+            ax.plot(rolls, curve[i], color="0.6", lw=0.7, label="each random seed" if i == 0 else "_nolegend_")
+        ax.fill_between(rolls, *bootstrap_ci(curve), color="C3", alpha=0.2, lw=0, label=CI_LABEL)
+    ax.plot(rolls, np.mean(curve, 0), "o-", ms=3, color="C3",
+            label=f"mean over {n} random seeds" if n > 1 else f"random seed {seeds[0]}")
     ax.set(xlabel="rollouts", ylabel="cost S(τ₀) of the noise-free policy",
            title="C-PI² on pushing: learning curve")
     ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
-    ax.legend()
-    fig.tight_layout()
+    legend_below(fig, ncols=3)
+    return fig
+
+
+def learning_curve_figure(out: str, rolls, curve, seeds) -> str:
+    """learning_curve.png of `learning_curve_plot`; its path."""
     path = os.path.join(out, "learning_curve.png")
-    fig.savefig(path, dpi=110)
+    learning_curve_plot(rolls, curve, seeds).savefig(path, dpi=110)
     return path
 
 
@@ -307,10 +374,13 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     ratio = np.asarray(c0) / np.asarray(c1)
     # flag learned policies that stopped pushing the box (bypass detector)
     skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
-    checked = claims(init, final, c0, c1, abl)
+    checked = [{**c, "measured": _na(c["measured"])} for c in claims(init, final, c0, c1, abl)]
+    t = np.asarray(r0.trace.obs.t[0])
     metrics = {
         "config": cfg.to_dict(),
         "target_window_s": list(window),
+        "rollout_s": [float(t[0]), float(t[-1])],  # the first and last observation times
+        "phases_without_samples": [ph for ph, mk in phase_masks(t, window).items() if not mk.any()],
         "initial": init,
         "final": final,
         **({"final_attractors_only": abl} if abl is not None else {}),
@@ -323,15 +393,14 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
         "software": software(),
         "timing_s": timing,
     }
-    with open(os.path.join(out, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=1)
+    metrics = strict_json(metrics)
+    write_json(os.path.join(out, "metrics.json"), metrics)
     with open(os.path.join(out, "claims.md"), "w") as f:
         f.write(claims_markdown(checked))
     with open(os.path.join(out, "updates.csv"), "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(all_rows[0].keys()))
         wr.writeheader()
         wr.writerows(all_rows)
-    t = np.asarray(r0.trace.obs.t[0])
     with open(os.path.join(out, "traces.csv"), "w", newline="") as f:
         wr = csv.writer(f)
         head = ["t"]
@@ -370,25 +439,62 @@ def finished_push(out: str, cfg: dict) -> dict | None:
     return metrics if same else None
 
 
-def print_push(metrics: dict, out: str) -> None:
-    """The summary lines of a run, from its metrics (as written to metrics.json)."""
+def _na(text: str) -> str:
+    """A measured text with its NaN figures (a phase without samples) as "n/a"."""
+    text = re.sub(r"[+-]?\bnan\b%?", "n/a", text)
+    return re.sub(r"n/a (->|vs) n/a", "n/a", text)
+
+
+def _mean_of(d: dict, key: str) -> float | None:
+    """Mean over random seeds of d[key]; None where the key is missing or a value is null or NaN."""
+    v = d.get(key)
+    a = np.asarray([np.nan if x is None else x for x in np.ravel(v)] if v is not None else [], float)
+    return float(np.mean(a)) if a.size and np.all(np.isfinite(a)) else None
+
+
+def _change(init: dict, final: dict, key: str, fmt: str, unit: str = "") -> str:
+    """"a -> b unit": the means over random seeds of init[key] and final[key], or "n/a (...)"."""
+    a, b = _mean_of(init, key), _mean_of(final, key)
+    if a is None or b is None:
+        return "n/a (no samples in the phase)" if key.split("_")[0] in ("window", "after") else "n/a"
+    return f"{a:{fmt}} -> {b:{fmt}}" + (f" {unit}" if unit else "")
+
+
+def phase_note(metrics: dict) -> str | None:
+    """One line on the phases of eq. (24)'s reading that the rollout holds no or part of, or None."""
+    empty = metrics.get("phases_without_samples") or []
+    window, span = metrics.get("target_window_s"), metrics.get("rollout_s")
+    if not window or not span or (not empty and window[1] <= span[1]):
+        return None
+    what = {"window": "in the window (the planned movement)", "after": "after the window", "whole": "at all"}
+    head = f"the rollout ends at {span[1]:g} s and eq. (24)'s window is [{window[0]:g}, {window[1]:g}] s: "
+    if empty:
+        return (head + "no samples " + " or ".join(what[p] for p in empty)
+                + ", so those figures are n/a here and null in metrics.json")
+    return head + f"the window's figures cover [{window[0]:g}, {span[1]:g}] s only"
+
+
+def print_push(metrics: dict, out: str, wrote: bool = True) -> None:
+    """The summary lines of a run, from its metrics (as written to metrics.json: null for no samples);
+    the last words "Wrote OUT", or with `wrote` off (nothing written) "Results in OUT"."""
     init, final, timing = metrics["initial"], metrics["final"], metrics["timing_s"]
-    c0, c1, ratio = init["cost"], final["cost"], metrics["cost_ratio_initial_over_final"]
     v_target, s = metrics["config"]["v_target"], len(metrics["config"]["seeds"])
     skipped, checked = metrics["random_seeds_no_longer_pushing_the_box"], metrics["claims"]
     first = timing.get("first_call_s")
     first = "no update in this call" if first is None else f"{first:.0f} s first update incl. compile"
-    m = lambda d, k: float(np.mean(d[k]))  # noqa: E731
-    print(f"push: cost {np.mean(c0):.4g} -> {np.mean(c1):.4g} (mean ratio {np.mean(ratio):.2f}x over "
-          f"{s} random seed{'s' if s != 1 else ''}); window |v2 - {v_target}| {m(init, 'window_speed_err'):.4f} -> "
-          f"{m(final, 'window_speed_err'):.4f} m/s, peak v2 {m(init, 'peak_v2'):.3f} -> {m(final, 'peak_v2'):.3f} m/s; "
-          f"mean |f_ext| {m(init, 'whole_f_ext_mean'):.2f} -> {m(final, 'whole_f_ext_mean'):.2f} N "
-          f"(window {m(init, 'window_f_ext_mean'):.2f} -> {m(final, 'window_f_ext_mean'):.2f}, after "
-          f"{m(init, 'after_f_ext_mean'):.2f} -> {m(final, 'after_f_ext_mean'):.2f}); box travel "
-          f"{m(init, 'box_travel'):.3f} -> {m(final, 'box_travel'):.3f} m; "
-          f"{timing['total_s']:.0f} s total ({first}). Wrote {out}")
-    print("push: the paper's claims: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {c['measured']}"
+    ratio = _mean_of(metrics, "cost_ratio_initial_over_final")
+    ratio = "n/a" if ratio is None else f"{ratio:.2f}x"
+    ch = lambda key, fmt, unit="": _change(init, final, key, fmt, unit)  # noqa: E731
+    print(f"push: cost {ch('cost', '.4g')} (mean ratio {ratio} over {s} random seed{'s' if s != 1 else ''}); "
+          f"window |v2 - {v_target}| {ch('window_speed_err', '.4f', 'm/s')}, peak v2 {ch('peak_v2', '.3f', 'm/s')}; "
+          f"mean |f_ext| {ch('whole_f_ext_mean', '.2f', 'N')} (window {ch('window_f_ext_mean', '.2f')}, after "
+          f"{ch('after_f_ext_mean', '.2f')}); box travel {ch('box_travel', '.3f', 'm')}; "
+          f"{timing['total_s']:.0f} s total ({first}). {'Wrote' if wrote else 'Results in'} {out}")
+    print("push: the paper's claims: " + "; ".join(f"{'PASS' if c['pass'] else 'FAIL'} {_na(c['measured'])}"
                                                     for c in checked))
+    note = phase_note(metrics)
+    if note:
+        print(f"push: note: {note}")
     if skipped:
         print(f"push: note: the learned policies of random seed(s) {skipped} moved the box less than half as "
               f"far as the demonstration did (they pass over or beside it); w_obj (--w-obj) adds a box term.")

@@ -196,24 +196,51 @@ class SweepConfig:
                 "settings": self.setting_list(), "seeds": list(self.seed_list())}
 
 
+EXAMPLES = """examples:
+  saphari-jax sweep --xi-x 0.01 0.02 0.04 --seeds 0 1 2
+      3 noise levels x 3 random seeds = 9 learners side by side, into results/sweep
+  saphari-jax sweep --xi-x 0.01 0.04 --p-factor 0.01 0.02
+      every combination: 4 settings x 5 random seeds
+  saphari-jax sweep --xi-x 0.01 0.04 --p-factor 0.01 0.02 --zip
+      in pairs: (0.01, 0.01) and (0.04, 0.02)
+  saphari-jax sweep --xi-x 0.01 0.02 --seeds 0 1 --rollouts 15 --out results/try
+      a quick try (about a minute)
+  saphari-jax sweep --print-config --xi-x 0.01 0.02 > sweep.json
+  saphari-jax sweep --config sweep.json --out results/mine
+      edit the sweep in a file, then run it
+  saphari-jax sweep --resume
+      continue an interrupted sweep in results/sweep
+"""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/sweep", help="results folder (default: %(default)s)")
-    p.add_argument("--config", help="JSON sweep config: {base, grid | settings, seeds}")
+    p.add_argument("--config", metavar="FILE", help="JSON file of the sweep: an object with \"base\" (settings "
+                   "as for push --config), \"grid\" (lists of values to cross) or \"settings\" (a list of "
+                   "settings), and \"seeds\"; --print-config shows one")
     push.add_config_flags(p, axes=True)  # push's flags; the swept fields take one or more values
     p.add_argument("--zip", action="store_true",
-                   help="pair the grid's axes element-wise (an explicit list) instead of crossing them")
+                   help="pair the swept values in order (the first of each, the second of each, ...) instead "
+                        "of trying every combination")
     p.add_argument("--base", action="append", default=[], metavar="KEY=JSON",
-                   help="override one PushConfig field, e.g. --base demo_t_move=0.8 (repeatable)")
+                   help="set one setting of every learner, its value as JSON, e.g. --base demo_t_move=0.8 "
+                        "(give it once per setting)")
     push.add_folder_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--print-config", action="store_true", help="print the effective sweep and exit")
-    p.add_argument("--cpu-devices", type=int, help="split the host CPU into N JAX devices (testing sharding)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the sweep this run would do, as JSON for --config, and exit")
+    p.add_argument("--cpu-devices", type=int, metavar="N",
+                   help="split the CPU into N devices, to try the spreading of learners over devices")
     p.add_argument("--distributed", action="store_true",
-                   help="multi-host: call jax.distributed.initialize (one process per host)")
-    p.add_argument("--coordinator", help="with --distributed: host:port of process 0 (else auto-detected)")
-    p.add_argument("--num-processes", type=int, help="with --distributed: number of processes")
-    p.add_argument("--process-id", type=int, help="with --distributed: this process's index")
+                   help="one sweep over several machines: one process per machine, started on each")
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="with --distributed: the address of process 0 (default: found from the cluster's "
+                        "environment)")
+    p.add_argument("--num-processes", type=int, metavar="N", help="with --distributed: how many processes")
+    p.add_argument("--process-id", type=int, metavar="I", help="with --distributed: this process's number, from 0")
+    p.epilog = EXAMPLES
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
 def config_from_args(args) -> SweepConfig:
@@ -358,6 +385,8 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         writer = True
     resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learners()), n_tells=n_tells, writer=writer)
+    if resume and resume_from is None:
+        print(f"sweep: --resume: {out} holds no checkpoint; starting a new run", file=sys.stderr)
     if resume_from is not None and inputs.updates_done(resume_from) == n_tells:
         try:
             with open(os.path.join(out, "summary.json")) as fh:
@@ -366,7 +395,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             summary = None
         if summary is not None:
             print(f"sweep: the sweep in {out} finished earlier ({n_tells} updates); its summary:")
-            print_summary(summary, out)
+            print_summary(summary, out, wrote=False)
             return 0
     t_start = time.perf_counter()
     if mesh is None:

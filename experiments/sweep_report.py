@@ -99,8 +99,8 @@ def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=Non
         wr = csv.DictWriter(f, fieldnames=fields)
         wr.writeheader()
         wr.writerows(rows)
-    with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump({"sweep": cfg.to_dict(), "effective_base": cfg.push_config().to_dict()}, f, indent=1)
+    report.write_json(os.path.join(out, "config.json"),
+                      {"sweep": cfg.to_dict(), "effective_base": cfg.push_config().to_dict()})
     full = _setting_table(cfg, rows)
     table = [t for t in full if not t["ablation"]]  # ranked: the swept settings; the twins are their ablation
     best = min(table, key=lambda t: t["cost_mean"])
@@ -127,8 +127,8 @@ def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=Non
         "software": report.software(),
         "timing_s": timing,
     }
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1, default=float)
+    summary = report.strict_json(summary)
+    report.write_json(os.path.join(out, "summary.json"), summary)
     if plots:
         plot(out, cfg, rows, table, summary["noise_axis"])
     return summary
@@ -144,7 +144,35 @@ def _log_worthy(values) -> bool:
     return v.size > 0 and v.min() > 0 and v.max() / v.min() >= 10
 
 
-def plot(out, cfg, rows, table, axis: str) -> None:
+def legend_below(fig, ncols: int = 3) -> None:
+    """One legend under the panels of a constrained-layout figure, each label once (panels repeat them)."""
+    seen = {}
+    for ax in fig.axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncols=ncols, fontsize=7, frameon=False)
+
+
+def _band(ax, x, runs: np.ndarray, colour: str, name: str, n: int, points: bool = False) -> None:
+    """Mean over random seeds (rows of runs, NaN: none), its 95 % bootstrap CI and each seed's
+    line (or, with `points`, its points)."""
+    for i, y in enumerate(runs):
+        ax.plot(x, y, "o" if points else "-", color=colour, lw=0.6, ms=3, alpha=0.45,
+                label=("each random seed" + (" (in its setting's colour)" if name else "")) if i == 0 else "_nolegend_")
+    finite = np.all(np.isfinite(runs), axis=0)
+    mean = np.full(runs.shape[1], np.nan)
+    mean[finite] = np.mean(runs[:, finite], axis=0)
+    ax.plot(x, mean, "-", marker="o" if points else None, ms=4, color=colour, lw=1.6,
+            label=f"{name}mean over {n} random seeds")
+    ci = report.bootstrap_ci(runs[:, finite]) if finite.any() else None
+    if ci is not None:
+        ax.fill_between(np.asarray(x)[finite], *ci, color=colour, alpha=0.2, lw=0,
+                        label=f"{name}{report.CI_LABEL}")
+
+
+def plot(out, cfg, rows, table, axis: str) -> list:
+    """learning_curves.png (one panel per noise level) and final_cost.png (final cost against it);
+    their Figures."""
     from matplotlib.figure import Figure
 
     varying = [k for k in SWEEPABLE if len({json.dumps(t["values"][k]) for t in table}) > 1]
@@ -163,78 +191,80 @@ def plot(out, cfg, rows, table, axis: str) -> None:
     log_cost = _log_worthy([r["cost"] for r in rows])
     others = sorted({_others_label(t["values"], varying, axis) for t in table})
     colour = {o: f"C{i % 10}" for i, o in enumerate(others)}
-    seeds_txt = "1 random seed (no band)" if n == 1 else f"mean, band: min-max over {n} random seeds"
+    named = lambda o: "" if len(others) == 1 else f"{o}: "  # noqa: E731
 
     ncol = min(len(levels), 3)
     nrow = math.ceil(len(levels) / ncol)
-    fig = Figure(figsize=(4.2 * ncol, 3.3 * nrow))
+    fig = Figure(figsize=(4.2 * ncol, 3.3 * nrow + 0.8), layout="constrained")
     axes = fig.subplots(nrow, ncol, squeeze=False, sharey=True)
     for ax, lev in zip(axes.ravel(), levels):
         for t in table:
-            if t["values"][axis] != lev:
-                continue
-            c = by_setting[t["setting"]]
-            o = _others_label(t["values"], varying, axis)
-            ax.plot(rolls, np.nanmean(c, axis=0), "-", color=colour[o], lw=1.5, label=o)
-            if n > 1:
-                ax.fill_between(rolls, np.nanmin(c, axis=0), np.nanmax(c, axis=0), color=colour[o], alpha=0.2)
+            if t["values"][axis] == lev:
+                o = _others_label(t["values"], varying, axis)
+                _band(ax, rolls, by_setting[t["setting"]], colour[o], named(o), n)
         ax.set(title=f"{axis} = {lev}", xlabel="rollouts")
         if log_cost:
             ax.set_yscale("log")
     for ax in axes.ravel()[len(levels):]:
         ax.set_visible(False)
     axes[0, 0].set_ylabel("cost S(τ₀) of the noise-free policy")
-    axes[0, 0].legend(fontsize=7, title=seeds_txt, title_fontsize=7)
     fig.suptitle("C-PI² sweep on pushing: learning curves")
-    fig.tight_layout()
+    legend_below(fig)
     fig.savefig(os.path.join(out, "learning_curves.png"), dpi=110)
+    curves = fig
 
-    fig = Figure(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4.6), layout="constrained")
     ax = fig.subplots()
     for o in others:
         ts = sorted((t for t in table if _others_label(t["values"], varying, axis) == o),
                     key=lambda t: t["values"][axis])
         x = np.asarray([t["values"][axis] for t in ts], float)
-        m = np.asarray([t["cost_mean"] for t in ts])
-        ax.plot(x, m, "o-", color=colour[o], label=o)
-        if n > 1:
-            ci = np.asarray([t["cost_ci95"] for t in ts])
-            ax.fill_between(x, m - ci, m + ci, color=colour[o], alpha=0.2)
-        for t in ts:
-            ax.scatter([t["values"][axis]] * len(t["final_cost"]), t["final_cost"], s=8,
-                       color=colour[o], alpha=0.5)
+        finals = np.asarray([t["final_cost"] for t in ts], float).T  # (seeds, settings)
+        _band(ax, x, finals, colour[o], named(o), n, points=True)
     if _log_worthy([t["values"][axis] for t in table]):
         ax.set_xscale("log")
     if _log_worthy([c for t in table for c in t["final_cost"]]):
         ax.set_yscale("log")
     unit = {"xi_x": " [m]", "h_lambda": "", "decay": "", "p_factor": ""}.get(axis, "")
-    what = "1 random seed, no CI" if n == 1 else f"mean ± 95 % CI over {n} random seeds"
+    what = "1 random seed" if n == 1 else f"mean and 95 % CI (bootstrap) over {n} random seeds"
     ax.set(xlabel=axis + unit, ylabel="final cost S(τ₀) (noise-free policy)", title=f"final cost: {what}")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    legend_below(fig, ncols=2)
     fig.savefig(os.path.join(out, "final_cost.png"), dpi=110)
+    return [curves, fig]
 
 
-def print_summary(summary: dict, out: str) -> None:
+def _f(v, spec: str) -> str:
+    """v formatted by spec; "n/a" for None (null in summary.json: a non-finite figure)."""
+    return "n/a" if v is None else format(v, spec)
+
+
+def print_summary(summary: dict, out: str, wrote: bool = True) -> None:
+    """The lines of a sweep, from its summary (as written to summary.json, or as loaded from it);
+    the last words "Wrote OUT", or with `wrote` off (nothing written) "Results in OUT"."""
     b, rob = summary["best"], summary["best_robustness"]
     t = summary["timing_s"]
     n = summary["n_seeds"]
-    spread = (f"± {rob['cost_ci95']:.3g} (95 % CI), std {rob['cost_std_over_seeds']:.3g} over random seeds, "
-              f"worst random seed {rob['worst_seed_cost']:.4g}, rank per random seed {rob['rank_per_seed']}"
-              if n > 1 else "(1 random seed: no spread)")
+    spread = (f"± {_f(rob['cost_ci95'], '.3g')} (95 % CI, Student's t), std {_f(rob['cost_std_over_seeds'], '.3g')} "
+              f"over random seeds, worst random seed {_f(rob['worst_seed_cost'], '.4g')}, rank per random seed "
+              f"{rob['rank_per_seed']}" if n > 1 else "(1 random seed: no spread)")
     print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "
           f"{n} random seed{'s' if n != 1 else ''}"
           + (f", plus {len(summary.get('ablation_settings', []))} attractor-only twin setting(s)"
              if summary.get("ablation_settings") else "")
           + f") on {summary['devices']['n_devices']} "
-          f"{summary['devices']['backend']} device(s), {t['total_s']:.0f} s total")
-    print(f"best setting {b['swept'] or '(base)'}: final cost {b['cost_mean']:.4g} {spread}, "
-          f"improvement {b['improvement_mean']:.2f}x; window |v - v_target| {b['window_speed_err_initial']:.4f} -> "
-          f"{b['window_speed_err_mean']:.4f} m/s; the box ends {b['box_dist_mean']:.3f} m from its goal on average, "
-          f"{b['n_box_short']} learner(s) more than {BOX_SHORT} m short")
+          f"{summary['devices']['backend']} device(s), {_f(t['total_s'], '.0f')} s total")
+    print(f"best setting {b['swept'] or '(base)'}: final cost {_f(b['cost_mean'], '.4g')} {spread}, "
+          f"improvement {_f(b['improvement_mean'], '.2f')}x; window |v - v_target| "
+          f"{_f(b['window_speed_err_initial'], '.4f')} -> {_f(b['window_speed_err_mean'], '.4f')} m/s; the box ends "
+          f"{_f(b['box_dist_mean'], '.3f')} m from its goal on average, {b['n_box_short']} learner(s) more than "
+          f"{BOX_SHORT} m short")
     r = summary["most_robust_worst_case"]
     if b.get("ablation_cost_ratio") is not None:
         print(f"best setting against its attractor-only twin (stiffness exploration off): final cost "
-              f"{b['ablation_cost_ratio']:.3f}x, window |v - v_target| {b['window_speed_err_mean']:.4f} vs "
-              f"{b['ablation_window_speed_err']:.4f} m/s")
-    print(f"lowest worst-random-seed cost: {r['swept'] or '(base)'} ({r['worst_seed_cost']:.4g}). Wrote {out}")
+              f"{_f(b['ablation_cost_ratio'], '.3f')}x, window |v - v_target| {_f(b['window_speed_err_mean'], '.4f')} "
+              f"vs {_f(b['ablation_window_speed_err'], '.4f')} m/s")
+    print(f"lowest worst-random-seed cost: {r['swept'] or '(base)'} ({_f(r['worst_seed_cost'], '.4g')}). "
+          f"{'Wrote' if wrote else 'Results in'} {out}")
+    if b["window_speed_err_mean"] is None:
+        print("sweep: note: the window figures are n/a (null in summary.json): eq. (24)'s window holds no samples "
+              "of the rollout (it opens after the rollout ends) or a rollout was not finite")

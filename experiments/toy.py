@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import time
 
@@ -22,15 +21,19 @@ OUTPUTS = ("learning_curve.png", "metrics.json")
 class ToyConfig:
     """The toy run: every field declares its range and help (`saphari_jax.config.setting`)."""
 
-    updates: int = setting(40, "C-PI2 updates", kind="int", lo=1, hi=100_000)
-    seed: int = setting(0, "random seed (demonstration and noise)", kind="int", lo=0, hi=inputs.MAX_SEED)
-    noise_model: str = setting("psd", "stiffness exploration", choices=("psd", "sym_proj"))
+    updates: int = setting(40, "C-PI2 updates to run", kind="int", lo=1, hi=100_000)
+    seed: int = setting(0, "random seed (of the demonstration and the noise)", kind="int", lo=0, hi=inputs.MAX_SEED)
+    noise_model: str = setting("psd", "how the stiffness noise is drawn: psd (the paper's) or sym_proj",
+                               choices=("psd", "sym_proj"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results/toy", help="results folder (default: %(default)s)")
     config.add_flags(p, ToyConfig)
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run in --out")
+    p.epilog = ("examples:\n  saphari-jax toy\n      40 updates into results/toy (seconds)\n"
+                "  saphari-jax toy --updates 100 --seed 3 --out results/toy3\n")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
 def check_args(args: argparse.Namespace) -> ToyConfig:
@@ -91,8 +94,9 @@ def main(args: argparse.Namespace) -> int:
     metrics = {"initial_cost": curve[0][1], "final_cost": curve[-1][1],
                "cost_ratio": curve[0][1] / curve[-1][1], "rollouts": curve[-1][0],
                "curve": curve, "timing_s": {"total_s_including_compile": wall}}
-    with open(os.path.join(args.out, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=1)
+    from experiments.report import write_json
+
+    write_json(os.path.join(args.out, "metrics.json"), metrics)
     print(f"toy: cost {curve[0][1]:.1f} -> {curve[-1][1]:.1f} ({metrics['cost_ratio']:.1f}x lower) "
           f"after {curve[-1][0]} rollouts in {wall:.1f} s; wrote {args.out}")
     return 0

@@ -14,12 +14,13 @@ from experiments import bench, modulation, push, render, sweep, toy
 
 # subcommand -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS = {
-    "toy": (toy, "C-PI2 on the contact-free via-point task (pure JAX, seconds)"),
+    "toy": (toy, "C-PI2 on a via-point task without contact (JAX only, seconds)"),
     "push": (push, "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
     "modulation": (modulation, "DS modulation and the optimal modulated velocity (Fig. 1)"),
-    "sweep": (sweep, "sweeps of exploration noise etc.: whole learners side by side, sharded"),
+    "sweep": (sweep, "sweeps of the exploration noise, cost weights and more: many learners side by side, "
+                     "spread over every device"),
     "render": (render, "render push.mp4 from a finished push run's checkpoint, without learning again"),
-    "bench": (bench, "throughput benchmarks (MJX, native MuJoCo, C-PI2 updates) -> JSON + Markdown"),
+    "bench": (bench, "speed benchmarks of the physics (MJX and MuJoCo in C) and of C-PI2 updates -> JSON + Markdown"),
 }
 
 
@@ -57,8 +58,22 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (--help lists the flags)\n")
 
 
+EXAMPLES = """examples:
+  saphari-jax push                  the pushing reproduction (Figs. 3-4) into results/push
+  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try
+                                    a quick try of it (about half a minute)
+  saphari-jax modulation            Fig. 1 into results/modulation
+  saphari-jax sweep --xi-x 0.01 0.02 0.04
+                                    three noise levels side by side
+  saphari-jax render results/push   the video of a finished push run
+  saphari-jax push --help           the flags of one command, with examples
+"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="saphari-jax", description=__doc__.splitlines()[0], allow_abbrev=False)
+    parser = ArgumentParser(prog="saphari-jax", description="C-PI2 and DS modulation of SAPHARI D6.2.1 in JAX "
+                            "and MuJoCo: pick a command", epilog=EXAMPLES,
+                            formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (mod, help_) in COMMANDS.items():
         mod.add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))

@@ -51,8 +51,10 @@ class Setting:
     optional: bool = False  # None is allowed (e.g. "search for one")
 
     def allowed(self) -> str:
+        """What the field takes, for a refusal: choices quoted as a config file spells them ('psd' or
+        'sym_proj'), ranges as intervals with the unit."""
         if self.choices:
-            return str(list(self.choices))
+            return one_of(repr(c) for c in self.choices)
         if self.kind == "bool":
             return "true or false"
         if self.kind == "object":
@@ -72,6 +74,34 @@ class Setting:
             return f"{self.size} finite numbers{unit}" + (" or none" if self.optional else "")
         none = " or none" if self.optional else ""
         return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}{unit}{none}"
+
+    def plain(self, unit: bool = True) -> str:
+        """What the field takes, in words for --help ("psd or sym_proj", "0 to 1 m", "an integer from 2 to 10");
+        without `unit` the unit is left out (a default beside it shows it)."""
+        if self.choices:
+            return one_of(self.choices)
+        if self.kind in ("bool", "object", "str"):
+            return self.allowed()
+        unit = f" {self.unit}" if self.unit and unit else ""
+        if self.kind == "reals":
+            return f"{self.size} numbers" + (f", in {self.unit}" if self.unit else "")
+        lo = None if self.lo is None else _num(self.lo)
+        hi = None if self.hi is None else _num(self.hi)
+        if lo is not None and hi is not None and not (self.lo_open or self.hi_open):
+            span = f"{lo} to {hi}{unit}"
+        elif lo is not None and hi is None and not self.lo_open:
+            span = f"{lo} or more{unit}"
+        else:
+            parts = ([] if lo is None else [f"{'more than' if self.lo_open else 'at least'} {lo}"]) + \
+                    ([] if hi is None else [f"{'less than' if self.hi_open else 'at most'} {hi}"])
+            span = " and ".join(parts) + unit if parts else "any finite number" + unit
+        if self.kind in ("int", "ints"):
+            span = f"from {span}" if " to " in span else span
+        if self.kind == "int":
+            return f"an integer {span}"
+        if self.kind == "ints":
+            return f"up to {MAX_LEARNERS} different integers {span}"
+        return span + (", or none" if self.optional else "")
 
     def ok(self, v) -> bool:
         if v is None and self.optional:
@@ -166,7 +196,32 @@ def flag_name(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def one_of(choices) -> str:
+    """Choices in words: "a", "a or b", "a, b or c"."""
+    c = [str(x) for x in choices]
+    return c[0] if len(c) == 1 else ", ".join(c[:-1]) + " or " + c[-1]
+
+
+def flag_help(s: Setting, default) -> str:
+    """A flag's help: the field's help, its default and, unless the help names every choice, what it takes."""
+    if isinstance(default, bool):
+        shown = str(default).lower()
+    elif isinstance(default, (tuple, list)):
+        shown = " ".join(_num(v) for v in default)
+    elif isinstance(default, (int, float)):
+        shown = _num(default) + (f" {s.unit}" if s.unit else "")
+    elif default is None:  # the help says what happens without the flag
+        return f"{s.help} ({s.plain()})"
+    else:
+        shown = str(default)
+    if s.kind == "bool" or (s.choices and all(str(c) in s.help for c in s.choices)):
+        return f"{s.help} (default {shown})"  # the flag's choices or the help name what it takes
+    return f"{s.help} (default {shown}; {s.plain(unit=not isinstance(default, (int, float)))})"
+
+
 def _num(v) -> str:
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e16:
+        return str(int(v))  # 1000000, not 1e+06
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
@@ -204,12 +259,12 @@ def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(),
         typ = str if s.choices else {"real": float, "int": int, "ints": int, "reals": float, "bool": _bool}.get(s.kind, str)
         many = s.kind == "ints" or (axes and s.sweep)
         nargs = s.size if s.kind == "reals" else "+" if many else None
-        default = defaults[name]
-        shown = list(default) if isinstance(default, tuple) else default
-        extra = "; one or more values, a sweep axis" if axes and s.sweep else ""
+        text = flag_help(s, defaults[name])
+        if axes and s.sweep:
+            text += "; give one or more values to sweep over"
+        metavar = None if s.choices else "{true,false}" if s.kind == "bool" else "V"
         parser.add_argument(flag_name(name), *s.aliases, action=Once, dest=dest_prefix + name, type=typ, nargs=nargs,
-                            choices=list(s.choices) or None, metavar=None if s.choices else "V",
-                            help=f"{s.help} (default {shown}; allowed: {s.allowed()}{extra})")
+                            choices=list(s.choices) or None, metavar=metavar, help=text)
 
 
 def given(args: argparse.Namespace, cls, dest_prefix: str = "") -> dict:

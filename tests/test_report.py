@@ -119,3 +119,61 @@ def test_ci95_student_t():
     x = np.array([1.0, 2.0, 4.0])
     assert report.ci95(x) == pytest.approx(4.303 * np.std(x, ddof=1) / np.sqrt(3))
     assert np.isnan(report.ci95(np.array([1.0])))
+
+
+def _metrics_of(res, window, v_target=0.1):
+    """A push run's metrics as write_push builds them (one learner per random seed, no ablation)."""
+    init = report.rollout_summary(res, window, v_target)
+    final = report.rollout_summary(res, window, v_target, x_obj_ref=init["final_box"])
+    s = len(init["peak_v2"])
+    init["cost"], final["cost"] = [3.0] * s, [2.0] * s
+    t = np.asarray(res.trace.obs.t[0])
+    return report.strict_json({
+        "config": {"v_target": v_target, "seeds": list(range(s))},
+        "target_window_s": list(window), "rollout_s": [float(t[0]), float(t[-1])],
+        "phases_without_samples": [p for p, m in report.phase_masks(t, window).items() if not m.any()],
+        "initial": init, "final": final, "cost_ratio_initial_over_final": [1.5] * s,
+        "random_seeds_no_longer_pushing_the_box": [],
+        "claims": [{**c, "measured": report._na(c["measured"])} for c in report.claims(init, final, [3.0] * s,
+                                                                                        [2.0] * s)],
+        "timing_s": {"total_s": 1.0, "first_call_s": 0.5}})
+
+
+@pytest.mark.parametrize("window, empty", [((2.0, 12.0), ["after"]), ((11.0, 12.0), ["window", "after"])])
+def test_a_phase_without_samples_is_null_and_noted(window, empty, capsys):
+    """The rollout (0.1-10 s) ends inside or before eq. (24)'s window: no NumPy warning, null in strict
+    JSON, "n/a" and one note line in the summary, never "nan"."""
+    import json
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        metrics = _metrics_of(_fake(), window)
+        report.print_push(metrics, "OUT")
+    assert metrics["phases_without_samples"] == empty
+    text = json.dumps(metrics, allow_nan=False)
+    assert metrics["final"]["after_f_ext_mean"] == [None, None] and "NaN" not in text
+    out = capsys.readouterr().out
+    assert "nan" not in out.lower() and "n/a (no samples in the phase)" in out and out.rstrip().endswith(
+        "null in metrics.json"), out
+    assert sum("note:" in line for line in out.splitlines()) == 1 and "Wrote OUT" in out
+    report.print_push(metrics, "OUT", wrote=False)
+    assert "Results in OUT" in capsys.readouterr().out
+
+
+def test_help_ends_with_examples_and_shows_plain_choices(capsys):
+    from saphari_jax import cli
+
+    for cmd in [[]] + [[name] for name in cli.COMMANDS]:
+        with pytest.raises(SystemExit):
+            cli.main(cmd + ["--help"])
+        out = capsys.readouterr().out
+        assert "\nexamples:\n" in out and out.rstrip().splitlines()[-1].strip(), cmd
+        assert "['" not in out and "K + k" not in out and "caller must" not in out and "mj_model" not in out, cmd
+
+
+def test_progress_bar_figures_are_named():
+    from saphari_jax.engine import parallel
+
+    assert parallel.cost_text([3.0, 1.0], 2) == "noise-free cost: mean 2, best 1 (2 learners)"
+    assert "none finite" in parallel.cost_text([], 4)

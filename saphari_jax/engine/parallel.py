@@ -198,7 +198,7 @@ def run_groups(
         `n_done` and `rows`.
       resume_from: checkpoint path from `prepare_folder`, or None.
       progress: show a tqdm bar over updates with the noise-free cost of the learners'
-        current policies (mean and min over learners).
+        current policies (mean and best over learners), "compiling" until the first returns.
       mesh: optional `jax.sharding.Mesh` with axis "learners": shard every group over it.
       final_eval: after the last update run each group's update once more (same compiled
         call, key fold_in(seed, n_tells)) and keep only its noise-free evaluation: the
@@ -265,11 +265,11 @@ def run_groups(
         return jax.tree.map(lambda a: np.asarray(a)[:s], tree)
 
     timing = {"first_call_s": [None] * len(groups), "run_s": 0.0, "updates_timed": 0}
-    bar = tqdm(range(start, n_tells), total=n_tells, initial=start,
-               disable=not (progress and writer), desc="C-PI2 updates", unit="upd")
+    bar = tqdm(total=n_tells, initial=start, disable=not (progress and writer), desc="C-PI2 updates",
+               unit="update", bar_format=BAR_FORMAT, postfix="compiling the first update…")
     done = start  # updates the checkpoint holds
     try:
-        for n in bar:
+        for n in range(start, n_tells):
             new_rows, t_upd = [], 0.0
             for gi, step in enumerate(steps):
                 t0 = time.perf_counter()
@@ -294,8 +294,13 @@ def run_groups(
                     checkpoint.save(ckpt, tree_of(host_states), meta={**meta, "n_done": n + 1, "rows": rows})
                 done = n + 1
             costs = [r["cost"] for r in new_rows if np.isfinite(r["cost"])]  # noise-free, before this update
-            bar.set_postfix(noise_free_cost_mean=f"{np.mean(costs):.4g}" if costs else "nan",
-                            min=f"{min(costs):.4g}" if costs else "nan")
+            bar.set_postfix_str(cost_text(costs, len(new_rows)), refresh=False)
+            if n == start:  # rate and time left from the updates after the compile
+                first = max(timing["first_call_s"][gi] or 0.0 for gi in range(len(steps)))
+                _restart_clock(bar, n + 1, f"C-PI2 updates (compiled in {first:.0f} s)")
+                bar.refresh()
+            else:
+                bar.update(1)
         bar.close()
 
         if final_eval:
@@ -310,6 +315,24 @@ def run_groups(
         raise Interrupted(done, n_tells) from None
     timing["first_call_s"] = [t for t in timing["first_call_s"] if t is not None]
     return host_states, rows, timing
+
+
+BAR_FORMAT = "{desc}: {n_fmt}/{total_fmt} |{bar}| {elapsed}, {remaining} left{postfix}"
+
+
+def cost_text(costs: list, n: int) -> str:
+    """The bar's figures: the noise-free cost of the current policies, mean and best over learners."""
+    if not costs:
+        return f"noise-free cost: none finite ({n} learners)"
+    return (f"noise-free cost: mean {np.mean(costs):.3g}, best {min(costs):.3g} ({len(costs)} "
+            f"learner{'s' if len(costs) != 1 else ''})")
+
+
+def _restart_clock(bar, n_done: int, desc: str) -> None:
+    """Shows `n_done` updates and restarts the bar's clock, so its rate leaves the compile out."""
+    bar.start_t = bar.last_print_t = time.time()  # tqdm's clock; no update yet, so no rate either
+    bar.n = bar.last_print_n = bar.initial = n_done
+    bar.set_description_str(desc, refresh=False)
 
 
 def run_learners(

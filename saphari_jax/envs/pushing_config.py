@@ -21,11 +21,13 @@ class PushingConfig(scenes.SceneFields):
 
     pusher_mass: float = setting(1.0, "apparent end-effector mass", unit="kg", lo=0, hi=50, lo_open=True,
                                  flag=False)
-    box_joint: str = setting("free", "the pusher's box: free (a 6-dof box on the table) or upright (no tipping, "
-                             "one foot contact: faster physics; README, 'Upright box'; see `mj_model`)",
+    box_joint: str = setting("free", "the pusher's box: free (a box that can slide, turn and tip on the table) or "
+                             "upright (it cannot tip and stands on one small foot: faster physics; README, "
+                             "'Upright box')",
                              choices=_BOX_JOINTS)
     friction_drop: float = setting(0.0, "stick-slip: the box's sliding friction lies this fraction below its static "
-                                   "friction once it slides faster than slip_speed (0: one coefficient, as MuJoCo's)",
+                                   "friction once it slides faster than physics.slip_speed (0: one coefficient, as "
+                                   "MuJoCo's)",
                                    lo=0, hi=0.9)
     slip_speed: float = setting(0.005, "box speed along x2 over which the friction falls from static to sliding",
                                 unit="m/s", lo=0, hi=1, lo_open=True, flag=False)

@@ -180,15 +180,15 @@ class SceneFields:
     dt: float = setting(0.01, "control period (100 Hz)", unit="s", lo=0, hi=0.1, lo_open=True, flag=False)
     n_substeps: int = setting(5, "physics steps per control step (5 -> 2 ms, 500 Hz)", kind="int", lo=1, hi=100,
                               flag=False)
-    duration: float = setting(10.0, "rollout length; n_steps = round(duration / dt)", unit="s", lo=0, hi=100,
+    duration: float = setting(10.0, "length of each rollout", unit="s", lo=0, hi=100,
                               lo_open=True)
     solver: str = setting("newton", "constraint solver", choices=tuple(SOLVERS), flag=False)
     iterations: int = setting(4, "constraint solver iterations", kind="int", lo=1, hi=100, flag=False)
     ls_iterations: int = setting(8, "line-search iterations", kind="int", lo=1, hi=100, flag=False)
     tolerance: float = setting(1e-6, "solver early-exit tolerance", lo=0, hi=1, hi_open=True, flag=False)
     cone: str = setting("elliptic", "friction cone", choices=tuple(CONES), flag=False)
-    precision: str = setting("float64", "MJX precision (the caller must enable x64 for float64; the native "
-                             "backend is always float64)", choices=PRECISIONS)
+    precision: str = setting("float64", "number precision of the MJX physics (the native backend always "
+                             "uses float64)", choices=PRECISIONS)
     bound: float = setting(5.0, "|x| beyond this counts as diverged", unit="m", lo=0, hi=100, lo_open=True,
                            flag=False)
 
