@@ -356,6 +356,11 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     finished sweep only prints its summary) or `overwrite` (`inputs.prepare_folder`).
     """
     cfg.validate()
+    if not distributed:
+        for flag, v in (("--coordinator", coordinator), ("--num-processes", num_processes), ("--process-id", process_id)):
+            if v is not None:
+                raise inputs.InputError(f"{flag} = {v!r} means something only with --distributed (a multi-host "
+                                        "sweep); add --distributed or drop it", field=flag)
     for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
                             ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
         if v is not None and not (inputs.is_int(v) and lo <= v <= hi):

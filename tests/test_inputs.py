@@ -35,7 +35,7 @@ import pytest
 CLI = [sys.executable, "-m", "saphari_jax.cli"]
 ROOT = Path(__file__).resolve().parents[1]
 # 1 random seed, 0.3 s of pushing, 10 rollouts (2 updates) on MuJoCo C: compiles in seconds
-TINY = {"seeds": [0], "total_rollouts": 10, "physics": {"duration": 0.3}, "backend": "native"}
+TINY = {"seeds": [0], "total_rollouts": 10, "physics": {"duration": 0.3}, "demo_t_start": 0.1, "backend": "native"}
 SWEEP = {"base": {k: v for k, v in TINY.items() if k != "seeds"}, "grid": {"xi_x": [0.01]}, "seeds": [0]}
 
 
@@ -303,6 +303,16 @@ CASES = [
     Case("seeds-too-many", PUSH_CFG, r"seeds = \[0, 1, 2, .* at most 4096 distinct ints",
          {"seeds": list(range(4097))}),
     # sweep
+    Case("sweep-num-processes-alone", SWEEP_CFG + ["--num-processes", "2"],
+         r"--num-processes = 2 means something only with --distributed", SWEEP),
+    Case("sweep-coordinator-alone", SWEEP_CFG + ["--coordinator", "h:1"], r"--coordinator = 'h:1' .*--distributed",
+         SWEEP),
+    Case("sweep-process-id-alone", SWEEP_CFG + ["--process-id", "0"], r"--process-id = 0 .*--distributed", SWEEP),
+    Case("push-demo-after-the-rollout", PUSH + ["--demo-t-start", "50", "--duration", "5"],
+         r"demo_t_start = 50.0 is out of range; .*inside the rollout"),
+    Case("push-weight-overflows", PUSH + ["--w-acc", "1e308"], r"w_acc = 1e\+308 is out of range"),
+    Case("push-native-float32", PUSH + ["--backend", "native", "--precision", "float32"],
+         r"physics.precision = 'float32' .*float64 on the native backend"),
     Case("sweep-empty-grid", SWEEP_CFG, r"^saphari-jax sweep: error: sweep config: grid = \{\} .*no setting",
          {"grid": {}, "seeds": [0]}),
     Case("sweep-no-axis", ["sweep", "--out", "{out}", "--seeds", "0"], r"grid = \{\} "),

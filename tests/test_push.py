@@ -187,3 +187,13 @@ def test_physics_check_against_mujoco_c():
                           physics={"duration": 1.5})
     check = push.physics_check(cfg)
     assert check["pass"] and check["box_diff_max_m"] < 1e-3, check
+
+
+def test_a_run_whose_every_rollout_diverges_stops(tmp_path):
+    """Every rollout non-finite (a bound no state can keep): the run stops with an error, no outputs."""
+    from saphari_jax.engine.parallel import NonFinite
+
+    cfg = push.PushConfig.from_dict(dict(TINY, backend="native", physics=dict(TINY["physics"], bound=1e-6)))
+    with pytest.raises(NonFinite, match="every rollout of update 1"):
+        push.run(cfg.validate(), str(tmp_path), progress=False, video=False)
+    assert not (tmp_path / "metrics.json").exists()

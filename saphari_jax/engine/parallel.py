@@ -112,6 +112,10 @@ class Group(NamedTuple):
     # for all S_g learners at once (the native CPU backend); replaces jit(vmap(update))
 
 
+class NonFinite(ValueError):
+    """Every rollout of an update is non-finite: the run stops (one line from the CLI)."""
+
+
 def row_dicts(tell: int, n_roll, n_upd, info, labels: list, final: bool = False) -> list[dict]:
     """One tidy row per learner (host values); learners whose label is None are skipped.
 
@@ -288,6 +292,10 @@ def run_groups(
             if n > start:
                 timing["run_s"] += t_upd
                 timing["updates_timed"] += 1
+            if new_rows and not any(np.isfinite(r["cost"]) or np.isfinite(r["rollout_cost_min"]) for r in new_rows):
+                raise NonFinite(f"every rollout of update {n + 1} of every learner has a non-finite cost (all "
+                                "diverged or overflowed): nothing can be learned; check the physics settings and "
+                                "the cost weights")
             rows += new_rows
             with _sigint_deferred():  # the file and `done` agree
                 if writer:
