@@ -186,8 +186,9 @@ def stiffness_claim(init: dict, final: dict) -> dict:
     return {"claim": "the robot learns to increase its stiffness when the task requires it: the largest stiffness "
                      f"eigenvalue rises by >= {K_RISE_MIN:.0f} N/m over the window (the push) and after it by at most "
                      f"{K_RISE_AFTER_MAX:.0%} of that (means over random seeds)",
-            "measured": f"{rise['window']:+.0f} N/m in the window, {rise['after']:+.0f} N/m after it; in the window "
-                        f"{along:+.0f} N/m along the push, {across:+.0f} N/m across it",
+            "measured": f"{rise['window']:+.0f} N/m in the window, {rise['after']:+.0f} N/m after it"
+                        + (f"; in the window {along:+.0f} N/m along the push, {across:+.0f} N/m across it"
+                           if np.isfinite(along) and np.isfinite(across) else ""),
             "pass": bool(rise["window"] >= K_RISE_MIN and rise["after"] <= K_RISE_AFTER_MAX * rise["window"])}
 
 
