@@ -165,6 +165,9 @@ def check_args(args: argparse.Namespace) -> None:
     _ints(f, "arm_batches", MAX_BATCH, empty=True)
     _distinct(f, "variants")
     _distinct(f, "skip")
+    if set(args.skip) >= set(SKIPS):
+        f.refuse("skip", "at most all parts but one: with every part skipped there is nothing to measure",
+                 value=args.skip)
     f.integer("repeats", 1, MAX_REPEATS)
     _duration(f, "duration")
     _duration(f, "update_duration")

@@ -70,6 +70,8 @@ def check_args(args) -> ModulationConfig:
     refused if it holds earlier outputs (without --overwrite), before any compile."""
     cfg = ModulationConfig(**config.given(args, ModulationConfig))
     config.check(cfg)
+    if cfg.t_final < 2 * cfg.dt:
+        config.refuse("t_final", cfg.t_final, f"at least two RK4 steps of dt = {cfg.dt:g} s")
     if cfg.t_final / cfg.dt > MAX_STEPS:
         config.refuse("t_final", cfg.t_final, f"at most {MAX_STEPS} RK4 steps of dt {cfg.dt}")
     if cfg.start is not None:

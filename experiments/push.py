@@ -146,11 +146,12 @@ class PushConfig:
                           "impedance inside MuJoCo; 'projected' needs backend mjx)")
         pcfg = self.physics_config()  # validates the physics overrides
         duration = pcfg.duration
-        if self.demo_t_start >= duration - pcfg.dt:  # no sample in eq. (24)'s window: every window metric empty
-            config.refuse("demo_t_start", self.demo_t_start, f"less than the rollout's {duration:g} s less one control "
-                          f"period ({pcfg.dt:g} s): the demonstration and eq. (24)'s window start then, inside the "
-                          "rollout")
-        if resolve_backend(self.backend) == "native" and self.robot == "pusher" and pcfg.precision != "float64":
+        if self.demo_t_start >= duration:  # no sample in eq. (24)'s window: every window metric empty
+            config.refuse("demo_t_start", self.demo_t_start, f"less than the rollout's {duration:g} s: the "
+                          "demonstration and eq. (24)'s window start then, inside the rollout")
+        # "auto" is checked once resolved (`run`): resolving it here would start JAX before a multi-host
+        # sweep's jax.distributed.initialize
+        if self.backend == "native" and self.robot == "pusher" and pcfg.precision != "float64":
             config.refuse("physics.precision", pcfg.precision, "float64 on the native backend (MuJoCo C computes in "
                           "float64); float32 runs on --backend mjx")
         return self

@@ -537,15 +537,31 @@ def learned_params(results_dir: str, seed: int | None = None):
     return cfg, seed, i, _one(theta0, 0), learned, rollouts
 
 
-def render_from_results(results_dir: str, seed: int | None = None, out: str | None = None, **kw) -> dict:
+def render_from_results(results_dir: str, seed: int | None = None, out: str | None = None,
+                        overwrite: bool = True, **kw) -> dict:
     """Renders a finished push run's seed (default its first) without learning again.
 
     Writes `out` (default: results_dir/push.mp4 for the first seed, push_seed<N>.mp4 for
-    another); `kw` goes to `render_rollouts`. Returns its result.
+    another), an .mp4 in a writable folder; an existing file only with `overwrite`. `kw` goes
+    to `render_rollouts`. Returns its result.
     """
+    from experiments import inputs
+
     cfg, seed, i, theta0, learned, rollouts = learned_params(results_dir, seed)
     if out is None:
         out = os.path.join(results_dir, video_name(None if i == 0 else seed))
+    real = os.path.realpath(out)
+    folder = os.path.dirname(real) or "."
+    if not out.endswith(".mp4"):
+        raise inputs.InputError(f"--out = {out!r} is out of range; allowed: a file name ending in .mp4", field="--out")
+    if any(real == r or real.startswith(r + os.sep) for r in ("/proc", "/sys", "/dev")):
+        raise inputs.InputError(f"--out = {out!r} lies under /proc, /sys or /dev; choose a file in a folder of yours",
+                                field="--out")
+    if not (os.path.isdir(folder) and os.access(folder, os.W_OK)):
+        raise inputs.InputError(f"--out = {out!r}: its folder {folder!r} is not a writable folder", field="--out")
+    if os.path.lexists(out) and (os.path.isdir(out) or not overwrite):
+        raise inputs.InputError(f"--out = {out!r} exists; pass --overwrite to replace it, or choose another --out",
+                                field="--out")
     return render_rollouts(cfg, theta0, learned, out, seed=seed, rollouts=rollouts, **kw)
 
 
@@ -559,6 +575,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=WIDTH,
                    help="width in pixels of each of the two side-by-side views (default: %(default)s)")
     p.add_argument("--height", type=int, default=HEIGHT, help="height in pixels (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace the video file if it exists")
     p.epilog = ("examples:\n  saphari-jax render results/push\n  saphari-jax render results/push --seed 3 "
                 "--out seed3.mp4")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -574,8 +591,8 @@ def main(args: argparse.Namespace) -> int:
             if not (lo <= v <= hi):
                 raise inputs.InputError(f"--{name} = {v} is out of range; allowed: a number in [{lo}, {hi}]")
         try:
-            r = render_from_results(args.results, args.seed, args.out, fps=args.fps, width=args.width,
-                                    height=args.height)
+            r = render_from_results(args.results, args.seed, args.out, overwrite=args.overwrite, fps=args.fps,
+                                    width=args.width, height=args.height)
         except RenderUnavailable as e:
             print(f"saphari-jax render: {e}", file=sys.stderr)
             return 1

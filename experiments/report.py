@@ -429,8 +429,16 @@ def push_direction(cfg) -> np.ndarray:
     return channel_direction(*start_goal(cfg))
 
 
+PUSH_FILES = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity.png",
+              "ext_force.png", "stiffness.png")  # what every finished push run leaves
+
+
 def finished_push(out: str, cfg: dict) -> dict | None:
-    """The metrics.json a finished push run of config `cfg` (a dict) left in `out`, or None (none there, or another config's)."""
+    """The metrics.json a finished push run of config `cfg` (a dict) left in `out`, or None: none there, another
+    config's, or one of the run's files missing (a run stopped while writing them: `--resume` writes them again)."""
+    files = PUSH_FILES + (("ext_torque.png",) if cfg.get("robot") == "arm" else ())
+    if not all(os.path.isfile(os.path.join(out, f)) for f in files):
+        return None
     try:
         with open(os.path.join(out, "metrics.json")) as f:
             metrics = json.load(f)

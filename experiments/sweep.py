@@ -256,11 +256,18 @@ def config_from_args(args) -> SweepConfig:
     axes = {k: list(flags.pop(k)) for k in SWEEPABLE if k in flags}
     if isinstance(cfg.base, dict):  # anything else is refused by validate
         base = dict(cfg.base)
+        given = set()
         for item in args.base:
             if "=" not in item:
                 raise inputs.InputError(f"--base {item!r} is out of range; allowed: KEY=JSON, e.g. --base "
                                         "demo_t_move=0.8", field="--base")
             k, v = item.split("=", 1)
+            if k in given:
+                raise inputs.InputError(f"--base {k}=... given twice; give each key once", field="--base")
+            if k in axes or (k == "seeds" and seeds is not None) or k in flags:
+                raise inputs.InputError(f"--base {item!r}: {k} is also set by its own flag on this command line; "
+                                        "give it once", field="--base")
+            given.add(k)
             try:
                 base[k] = json.loads(v)
             except json.JSONDecodeError:
@@ -285,6 +292,7 @@ def config_from_args(args) -> SweepConfig:
 @inputs.one_line_errors("sweep")
 def main(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
+    check_device_flags(args.cpu_devices, args.distributed, args.coordinator, args.num_processes, args.process_id)
     if args.print_config:
         print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
                           "n_settings": len(cfg.setting_list())}, indent=1))
@@ -293,6 +301,19 @@ def main(args: argparse.Namespace) -> int:
                plots=not args.no_plots, cpu_devices=args.cpu_devices,
                distributed=args.distributed, coordinator=args.coordinator,
                num_processes=args.num_processes, process_id=args.process_id, overwrite=args.overwrite)
+
+
+def check_device_flags(cpu_devices=None, distributed=False, coordinator=None, num_processes=None, process_id=None):
+    """Refuses device and multi-host flags out of range, or given without --distributed (one line)."""
+    if not distributed:
+        for flag, v in (("--coordinator", coordinator), ("--num-processes", num_processes), ("--process-id", process_id)):
+            if v is not None:
+                raise inputs.InputError(f"{flag} = {v!r} means something only with --distributed (a multi-host "
+                                        "sweep); add --distributed or drop it", field=flag)
+    for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
+                            ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
+        if v is not None and not (inputs.is_int(v) and lo <= v <= hi):
+            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]", field=flag)
 
 
 def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
@@ -349,22 +370,14 @@ def build_groups(cfg: SweepConfig):
 @inputs.releases_holds  # the folder prepare_folder holds is released when the run ends
 def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True, plots: bool = True,
         cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
-        process_id=None, overwrite: bool = False) -> int:
+        process_id=None, overwrite: bool = False, physics_check_failed: dict | None = None) -> int:
     """Runs the sweep and writes every output into `out`.
 
     A folder holding outputs is refused unless `resume` (continue the checkpoint there; a
     finished sweep only prints its summary) or `overwrite` (`inputs.prepare_folder`).
     """
     cfg.validate()
-    if not distributed:
-        for flag, v in (("--coordinator", coordinator), ("--num-processes", num_processes), ("--process-id", process_id)):
-            if v is not None:
-                raise inputs.InputError(f"{flag} = {v!r} means something only with --distributed (a multi-host "
-                                        "sweep); add --distributed or drop it", field=flag)
-    for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
-                            ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
-        if v is not None and not (inputs.is_int(v) and lo <= v <= hi):
-            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]", field=flag)
+    check_device_flags(cpu_devices, distributed, coordinator, num_processes, process_id)
     if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
         sharded = distributed or (cpu_devices or 1) > 1
         cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": "mjx" if sharded else push.resolve_backend("auto")})
@@ -407,7 +420,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id)
     import jax
 
-    check = None
+    check = physics_check_failed  # the GPU preset's failed check, where this run is its fallback
     if cfg.push_config().uses_preset() and cfg.push_config().backend == "mjx" and resume_from is None:
         check = push.physics_check(cfg.push_config())
         if not check["pass"]:
@@ -415,7 +428,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             base = cfg.push_config().without_preset().to_dict()
             cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": base["physics"], "gpu_preset": False})
             return run(cfg, out, False, progress, plots, cpu_devices, distributed, coordinator, num_processes,
-                       process_id, overwrite)
+                       process_id, overwrite, physics_check_failed=check)
 
     writer = jax.process_index() == 0
     if writer:

@@ -7,20 +7,20 @@ A static table of subcommands: each names a module exposing `add_arguments(parse
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 
-from experiments import bench, modulation, push, render, sweep, toy
-
-# subcommand -> (module with add_arguments(parser) and main(args) -> int, one-line help)
+# subcommand -> (module under experiments/ with add_arguments(parser) and main(args) -> int, one-line
+# help); imported in `main`, so that Ctrl-C during the imports gets one line too
 COMMANDS = {
-    "toy": (toy, "C-PI2 on a via-point task without contact (JAX only, seconds)"),
-    "push": (push, "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
-    "modulation": (modulation, "DS modulation and the optimal modulated velocity (Fig. 1)"),
-    "sweep": (sweep, "sweeps of the exploration noise, cost weights and more: many learners side by side, "
+    "toy": ("toy", "C-PI2 on a via-point task without contact (JAX only, seconds)"),
+    "push": ("push", "the pushing reproduction of Sec. 2.4 (learning curve, Figs. 3-4)"),
+    "modulation": ("modulation", "DS modulation and the optimal modulated velocity (Fig. 1)"),
+    "sweep": ("sweep", "sweeps of the exploration noise, cost weights and more: many learners side by side, "
                      "spread over every device"),
-    "render": (render, "render push.mp4 from a finished push run's checkpoint, without learning again"),
-    "bench": (bench, "speed benchmarks of the physics (MJX and MuJoCo in C) and of C-PI2 updates -> JSON + Markdown"),
+    "render": ("render", "render push.mp4 from a finished push run's checkpoint, without learning again"),
+    "bench": ("bench", "speed benchmarks of the physics (MJX and MuJoCo in C) and of C-PI2 updates -> JSON + Markdown"),
 }
 
 
@@ -71,19 +71,24 @@ EXAMPLES = """examples:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # outside a command's own handling (imports, parsing, start-up)
+        print("saphari-jax: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv) -> int:
+    mods = {name: importlib.import_module(f"experiments.{mod}") for name, (mod, _) in COMMANDS.items()}
     parser = ArgumentParser(prog="saphari-jax", description="C-PI2 and DS modulation of SAPHARI D6.2.1 in JAX "
                             "and MuJoCo: pick a command", epilog=EXAMPLES,
                             formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (mod, help_) in COMMANDS.items():
-        mod.add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
-    try:
-        args = parser.parse_args(argv)
-        _enable_compilation_cache()
-        return int(COMMANDS[args.command][0].main(args) or 0)
-    except KeyboardInterrupt:  # outside a command's own handling (parsing, start-up)
-        print("saphari-jax: interrupted", file=sys.stderr)
-        return 130
+    for name, (_, help_) in COMMANDS.items():
+        mods[name].add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
+    args = parser.parse_args(argv)
+    _enable_compilation_cache()
+    return int(mods[args.command].main(args) or 0)
 
 
 if __name__ == "__main__":

@@ -177,3 +177,16 @@ def test_progress_bar_figures_are_named():
 
     assert parallel.cost_text([3.0, 1.0], 2) == "noise-free cost: mean 2, best 1 (2 learners)"
     assert "none finite" in parallel.cost_text([], 4)
+
+
+def test_a_finished_run_missing_a_file_is_not_finished(tmp_path):
+    """A run stopped while writing its figures: `finished_push` says so, and `--resume` writes them again."""
+    cfg = {"robot": "pusher", "seeds": [0]}
+    report.write_json(str(tmp_path / "metrics.json"), {"config": cfg})
+    assert report.finished_push(str(tmp_path), cfg) is None  # only metrics.json
+    for name in report.PUSH_FILES[1:]:
+        (tmp_path / name).write_text("x")
+    assert report.finished_push(str(tmp_path), cfg)["config"] == cfg
+    assert report.finished_push(str(tmp_path), dict(cfg, robot="arm")) is None  # ext_torque.png missing
+    (tmp_path / "velocity.png").unlink()
+    assert report.finished_push(str(tmp_path), cfg) is None

@@ -272,8 +272,21 @@ def run_groups(
     bar = tqdm(total=n_tells, initial=start, disable=not (progress and writer), desc="C-PI2 updates",
                unit="update", bar_format=BAR_FORMAT, postfix="compiling the first update…")
     done = start  # updates the checkpoint holds
+    # Ctrl-C is taken between updates: a KeyboardInterrupt raised inside XLA (a garbage-collection
+    # callback) would be swallowed there, and the run would go on. A second Ctrl-C stops at once.
+    stop: list = []
+
+    def on_sigint(*_):
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(True)
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_handler = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
     try:
         for n in range(start, n_tells):
+            if stop:
+                raise KeyboardInterrupt
             new_rows, t_upd = [], 0.0
             for gi, step in enumerate(steps):
                 t0 = time.perf_counter()
@@ -318,9 +331,14 @@ def run_groups(
                 info = fetch(info)
                 hs = _pad(host_states[gi], pads[gi])
                 rows += row_dicts(n_tells + 1, hs.n_rollouts, hs.n_updates, info, labels[gi], final=True)
+        if stop:
+            raise KeyboardInterrupt
     except KeyboardInterrupt:
         bar.close()
         raise Interrupted(done, n_tells) from None
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, old_handler)
     timing["first_call_s"] = [t for t in timing["first_call_s"] if t is not None]
     return host_states, rows, timing
 
