@@ -6,8 +6,9 @@ Each run is an ordinary `saphari-jax` command writing into `--work/NAME` (full o
 checkpoints included, so an interrupted run resumes); its summary files (metrics.json,
 claims.md, summary.json, updates.csv and the figures) are then copied into
 benchmarks/results/pushing/NAME/, from which `python -m benchmarks.readme_tables` writes the
-README's tables. Durations on a 2-core CPU: about 1 min per push run on the native backend,
-15 min for 150 rollouts on MJX, 10-20 min for each sweep.
+README's tables. Each push run learns its attractor-only twins beside it (the ablation), so
+it costs about twice the rollouts of its learners alone; the run times are in each
+metrics.json (`timing_s.total_s`) and in the README's table.
 """
 
 from __future__ import annotations
