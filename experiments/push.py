@@ -507,18 +507,20 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
                                                  cfg.n_tells, os.path.join(out, inputs.CKPT),
                                                  inputs.run_meta(cfg.to_dict(), cfg.n_tells), resume_from,
                                                  progress, batched_update=native_update)
-    t0 = time.perf_counter()
-    c_final, res_final = evalf(states.theta, w)
-    jax.block_until_ready(c_final)
-    t_eval = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    if video:  # MuJoCo C replays the noise-free policies; a machine without OpenGL gets one line, no video
-        from experiments import render
+    # a Ctrl-C now is taken once every output is written (raised inside XLA it would be lost)
+    with parallel.sigint_deferred():
+        t0 = time.perf_counter()
+        c_final, res_final = evalf(states.theta, w)
+        jax.block_until_ready(c_final)
+        t_eval = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if video:  # MuJoCo C replays the noise-free policies; a machine without OpenGL gets one line, no video
+            from experiments import render
 
-        render.render_push(cfg, out, theta0, states.theta, per_seed=per_seed, rollouts=states.n_rollouts)
-    t_video = time.perf_counter() - t0
-    report.write_push(out, cfg, target_window(cfg), rows, jax.device_get(c_init), jax.device_get(res_init),
-                  jax.device_get(c_final), jax.device_get(res_final),
-                  {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval, "video_s": t_video,
-                   **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
+            render.render_push(cfg, out, theta0, states.theta, per_seed=per_seed, rollouts=states.n_rollouts)
+        t_video = time.perf_counter() - t0
+        report.write_push(out, cfg, target_window(cfg), rows, jax.device_get(c_init), jax.device_get(res_init),
+                      jax.device_get(c_final), jax.device_get(res_final),
+                      {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval, "video_s": t_video,
+                       **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
     return 0

@@ -67,6 +67,9 @@ def _sigint_deferred():
             raise KeyboardInterrupt
 
 
+sigint_deferred = _sigint_deferred  # for callers that must finish writing their outputs first
+
+
 def check_resumed(path: str, fresh, loaded, seeds, labels=None) -> None:
     """Refuses a resumed checkpoint whose fixed learner values (`FIXED`) differ from the fresh states'.
 
