@@ -414,13 +414,9 @@ def _stale(h: dict, host: str, key: str) -> bool:
         return False
     if pid == os.getpid():
         return key not in _HELD
-    try:
-        os.kill(pid, 0)
-    except (ProcessLookupError, OverflowError):
-        return True
-    except PermissionError:  # it runs, as another user
-        return False
-    return False
+    from saphari_jax.engine import checkpoint
+
+    return not checkpoint.alive(pid)
 
 
 def _take_over(lock: str, stale: str) -> None:

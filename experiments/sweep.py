@@ -159,16 +159,19 @@ class SweepConfig:
         pc = self.push_config(setting)
         return {k: getattr(pc, k) for k in SWEEPABLE if k not in ("p_factor", "noise_model")}
 
-    def twin_of(self, j: int) -> int | None:
-        """Index (into `all_settings`) of setting j's attractor-only twin, None where j explores no stiffness."""
+    def twins(self) -> list:
+        """Per setting of `all_settings`: the index of its attractor-only twin, None where it explores no
+        stiffness or is a twin itself (one pass over the settings)."""
         settings = self.all_settings()
-        if j >= len(self.setting_list()) or self.push_config(settings[j]).p_factor == 0:
-            return None
-        key = self._twin_key(settings[j])
-        for i, s in enumerate(settings):
-            if self.push_config(s).p_factor == 0 and self._twin_key(s) == key:
-                return i
-        return None
+        cfgs = [self.push_config(s) for s in settings]
+        keys = [json.dumps(self._twin_key(s), sort_keys=True) for s in settings]
+        zero = {keys[i]: i for i, c in reversed(list(enumerate(cfgs))) if c.p_factor == 0}  # the first one wins
+        n = len(self.setting_list())
+        return [zero.get(keys[j]) if j < n and cfgs[j].p_factor > 0 else None for j in range(len(settings))]
+
+    def twin_of(self, j: int) -> int | None:
+        """Index (into `all_settings`) of setting j's attractor-only twin (`twins`)."""
+        return self.twins()[j]
 
     def all_settings(self) -> list[dict]:
         """The sweep's settings, then their attractor-only twins (`ablation_settings`)."""

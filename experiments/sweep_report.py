@@ -68,8 +68,9 @@ def _setting_table(cfg, rows: list[dict]) -> list[dict]:
             "n_rollouts_diverged": int(sum(r["n_diverged"] for r in rows if r["setting"] == j)),
             "ablation": j >= len(cfg.setting_list()),
         })
+    twins = cfg.twins()
     for t in out:  # the ablation gap: final cost against the same learners with the stiffness exploration off
-        twin = cfg.twin_of(t["setting"])
+        twin = twins[t["setting"]]
         tw = out[twin] if twin is not None else None
         t["ablation_setting"] = twin
         t["ablation_cost_ratio"] = None if tw is None else t["cost_mean"] / tw["cost_mean"]
@@ -81,11 +82,12 @@ def add_ablation_column(cfg, rows: list[dict]) -> None:
     """Each final row's `ablation_cost_ratio`: its cost over its attractor-only twin's (same random seed);
     empty where the learner explores no stiffness or is a twin itself."""
     final = {(r["setting"], r["seed"]): r for r in rows if r["phase"] == "final"}
+    twins = cfg.twins()
     for r in rows:
         r["ablation_cost_ratio"] = None
         if r["phase"] != "final":
             continue
-        twin = cfg.twin_of(r["setting"])
+        twin = twins[r["setting"]]
         if twin is not None and (twin, r["seed"]) in final:
             r["ablation_cost_ratio"] = r["cost"] / final[(twin, r["seed"])]["cost"]
 

@@ -67,7 +67,7 @@ def remove_orphans(folder: str) -> list[str]:
     gone = []
     for n in names:
         path = os.path.join(folder, n)
-        if not os.path.isfile(path) or os.path.islink(path) or _alive(int(n[len(TMP_PREFIX):].split("-")[0])):
+        if not os.path.isfile(path) or os.path.islink(path) or alive(int(n[len(TMP_PREFIX):].split("-")[0])):
             continue
         try:
             os.remove(path)
@@ -77,7 +77,7 @@ def remove_orphans(folder: str) -> list[str]:
     return gone
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
     """Whether another process with this pid runs on this host."""
     if pid == os.getpid() or pid <= 0:
         return False
