@@ -16,7 +16,7 @@ On `PushingConfig()` (scene "edge") and its `box_joint="upright"` form, float32
            the impedance law in NumPy, on this machine's CPU) of the same scene: (A) with the
            same solver settings, (B) with the default solver (4 / 8, elliptic) and (C) against
            the free box with the default solver.
-  warp     MuJoCo Warp (`mujoco_warp`) on the native model (`saphari_jax.engine.native.pushing.native_model`: the
+  warp     MuJoCo Warp (`mujoco_warp`) on the native model (`saphari_jax.envs.pushing_native.native_model`: the
            impedance law inside MuJoCo actuators, so the controls are an open-loop schedule
            replayed per control step through one CUDA graph), same timestep and solver
            settings: env-steps/s per batch, and the same 10 s accuracy check against MuJoCo C
@@ -52,6 +52,7 @@ from experiments import report
 
 VARIANTS = {  # PushingConfig overrides; names as in benchmarks/bench.py where they exist there
     "default": {},  # 4 / 8, elliptic
+    "ls4": {"iterations": 4, "ls_iterations": 4},
     "fast": {"iterations": 2, "ls_iterations": 4},
     "fast_pyramidal_ls2": {"iterations": 2, "ls_iterations": 2, "cone": "pyramidal"},
     "iter1": {"iterations": 1, "ls_iterations": 4},
@@ -266,7 +267,7 @@ def _schedule(basis, theta, m, pcfg):
 
 
 def _native_ctrl(x_d, k, kv, x0, g):
-    """(N, 12) controls of `saphari_jax.engine.native.pushing.native_model` per control step (float64)."""
+    """(N, 12) controls of `saphari_jax.envs.pushing_native.native_model` per control step (float64)."""
     from saphari_jax.envs._stiffness import stiffness_controls
 
     rows = []
@@ -306,7 +307,7 @@ def c_native(pcfg, basis, theta):
     """MuJoCo C float64 on the native model (actuators), controls held per control step."""
     import mujoco
 
-    from saphari_jax.engine.native import pushing as native_pushing
+    from saphari_jax.envs import pushing_native as native_pushing
 
     m = native_pushing.native_model(pcfg)
     d = mujoco.MjData(m)
@@ -674,7 +675,7 @@ def run_warp(rec, args, variants, batches, budget, refs, setups, on_gpu):
     except Exception as e:  # noqa: BLE001
         rec.add(kind="error", where="warp import", error=f"{type(e).__name__}: {e}")
         return
-    from saphari_jax.engine.native import pushing as native_pushing
+    from saphari_jax.envs import pushing_native as native_pushing
 
     wp.config.quiet = True
     wp.init()

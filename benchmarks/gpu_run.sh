@@ -22,13 +22,13 @@ for part in "$@"; do
       echo "$SECONDS" > "$out/sweep1024/wall_s.txt"
       rm -f "$out/sweep1024/checkpoint.npz"; gzip -f "$out/sweep1024/results.csv" ;;
     mjx)
-      python3 -m benchmarks.bench_gpu_scene --parts mjx --variants default fast_pyramidal_ls2 \
-        upright_fast_pyramidal_ls2 --batches 32768 131072 --out "$out" --tag "${tag}_mjx" --budget-s 240 2>&1 | tail -12 ;;
+      python3 -m benchmarks.bench_gpu_scene --parts mjx --variants default ls4 fast fast_pyramidal_ls2 \
+        --batches 8192 32768 131072 --out "$out" --tag "${tag}_mjx" --budget-s 240 2>&1 | tail -12 ;;
     acc)
-      python3 -m benchmarks.bench_gpu_scene --parts acc --variants default fast_pyramidal_ls2 --out "$out" \
+      python3 -m benchmarks.bench_gpu_scene --parts acc --variants default ls4 fast fast_pyramidal_ls2 --out "$out" \
         --tag "${tag}_acc" --budget-s 120 2>&1 | tail -8 ;;
     warp)
-      python3 -m benchmarks.bench_gpu_scene --parts warp mjxwarp --variants default fast_pyramidal_ls2 \
+      python3 -m benchmarks.bench_gpu_scene --parts warp mjxwarp --variants default ls4 \
         --warp-batches 32768 131072 --mjxwarp-batches 32768 --out "$out" --tag "${tag}_warp" --budget-s 240 2>&1 | tail -12 ;;
   esac
 done

@@ -36,7 +36,7 @@ def main(argv=None):
 
     from benchmarks.bench import VARIANTS, _batch_params, _nominal, _push_cfg
     from saphari_jax.engine import native
-    from saphari_jax.engine.native import pushing as native_pushing
+    from saphari_jax.envs import pushing_native as native_pushing
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.envs import pushing
 

@@ -214,7 +214,17 @@ def stiffness_scaled() -> str:
                 "after: w_gain term", "after: w_ext term", "window \\|v₂ − 0.1\\| [m/s]"], out)
 
 
-TABLES = {f.__name__: f for f in (scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,
+def gpu_preset() -> str:
+    d = _load(RES / "probe_gpu_preset.json")
+    if d is None:
+        return "(no benchmarks/results/probe_gpu_preset.json: run python -m benchmarks.probe_gpu_preset)"
+    rows = [[r["candidate"] + (" (the preset)" if r["physics"] == d["preset"] else ""),
+             f"{1e3 * r['box_diff_max_m']:.2f}", "pass" if r["pass"] else "FAIL"] for r in d["rows"]]
+    return _md(["float32, iterations / line search, cone", "box off MuJoCo C float64 (mm)",
+                f"check ({1e3 * d['rows'][0]['tolerance_m']:.0f} mm)"], rows) + f"\n\n(measured on {d['machine']})"
+
+
+TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,
                                   stiffness_probe, stiffness_scaled)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 

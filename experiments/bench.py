@@ -45,6 +45,7 @@ from saphari_jax import config
 
 VARIANTS = {  # solver presets (PushingConfig overrides) measured side by side
     "default": {},
+    "ls4": {"iterations": 4, "ls_iterations": 4},
     "fast": {"iterations": 2, "ls_iterations": 4},
     "iter1": {"iterations": 1, "ls_iterations": 4},
     "fast_pyramidal": {"iterations": 2, "ls_iterations": 4, "cone": "pyramidal"},
@@ -387,7 +388,7 @@ def _native_nominal(pcfg, basis, theta):
     import jax.numpy as jnp
 
     from saphari_jax.engine import native
-    from saphari_jax.engine.native import pushing as native_pushing
+    from saphari_jax.envs import pushing_native as native_pushing
     from saphari_jax.cdmp import cdmp_policy
 
     sim = native_pushing.NativePushing(pcfg, nthread=1)
@@ -457,7 +458,7 @@ def bench_loop(rec, pcfg, basis, theta, duration, note=""):
 
 def bench_rollout(rec, pcfg, basis, theta, batches, loop_rate, repeats):
     """(e) mujoco.rollout with the impedance law inside MuJoCo, 1 and all threads."""
-    from saphari_jax.engine.native import pushing as native_pushing
+    from saphari_jax.envs import pushing_native as native_pushing
 
     _, s, _, _ = _native_nominal(pcfg, basis, theta)
     ctrl1 = np.asarray(s.ctrl, np.float64)

@@ -32,9 +32,11 @@ MAX_ROLLOUTS = 100_000  # per learner
 # cost weights are at most this (the paper's largest is 7e5): far beyond it a rollout's summed cost
 # overflows, and every update is then skipped
 MAX_WEIGHT = 1e12
-# the pusher's physics on a GPU (`PushConfig.gpu_preset`): float32 and the fast solver, kept only while
-# `physics_check` finds the box within BOX_TOL of MuJoCo C float64 with the default solver
-GPU_PRESET = {"precision": "float32", "iterations": 2, "ls_iterations": 2, "cone": "pyramidal"}
+# the pusher's physics on a GPU (`PushConfig.gpu_preset`): float32 and 4 line-search iterations in place of
+# 8, kept only while `physics_check` finds the box within BOX_TOL of MuJoCo C float64 with the default
+# solver. Chosen by `benchmarks/probe_gpu_preset.py`: after 10 s this leaves the box 0.2 mm away, where 2
+# iterations (7 mm) or pyramidal cones (7-32 mm) come near the tolerance or fail it.
+GPU_PRESET = {"precision": "float32", "iterations": 4, "ls_iterations": 4}
 BOX_TOL = 0.01  # m
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
 OUTPUTS = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learning_curve.png", "velocity*.png", "push*.mp4",
@@ -115,7 +117,7 @@ class PushConfig:
                          "torques come from its joint torques)", choices=tuple(sorted(ROBOTS)))
     backend: str = setting("auto", "the physics engine: native (MuJoCo in C on the CPU's cores), mjx (MuJoCo "
                            "in JAX, for a GPU) or auto (native on a CPU, else mjx)", choices=BACKENDS)
-    gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with a faster solver, kept "
+    gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with 4 line-search iterations (8 otherwise), kept "
                                "only while the box lands within 1 cm of where float64 MuJoCo in C puts it",
                                kind="bool")
     physics: dict = setting({}, "PushingConfig (pusher) or ArmConfig (arm) overrides", kind="object", flag=False)

@@ -3,6 +3,7 @@
 * `Obs`, `Action`: what a policy and a cost see, and what a policy returns, per control step.
 * `Env`: a task's physics as pure functions; `Policy`; `Cost`.
 * `Trace`, `RolloutResult`: what one rollout returns.
+* `NativeBackendError`: a policy or setting the native (MuJoCo C) backend cannot run.
 """
 
 from typing import Any, Callable, NamedTuple, Optional
@@ -101,3 +102,7 @@ class RolloutResult(NamedTuple):
     metrics: dict  # name -> (N,) per-step scalars
     diverged: jax.Array  # () bool: state left env.bound or turned non-finite
     trace: Optional[Trace]  # per-step traces when trace=True, else None
+
+
+class NativeBackendError(ValueError):
+    """A policy or setting the native backend cannot run (use the MJX backend)."""

@@ -1,6 +1,6 @@
 """The GPU code path, run on the CPU: the GPU preset forced on, its physics check and its fallback (slow).
 
-On a GPU the pusher runs MJX in float32 with the fast solver (`push.GPU_PRESET`) while the box
+On a GPU the pusher runs MJX in float32 with 4 line-search iterations (`push.GPU_PRESET`) while the box
 after the initial policies stays within `push.BOX_TOL` of MuJoCo C float64; else the run falls
 back to float64 with the default solver. Here `push.on_gpu` is forced true, so the same code
 runs on a tiny sweep without a GPU and cannot rot between GPU runs.
@@ -24,12 +24,7 @@ def gpu(monkeypatch):
 
 @pytest.mark.slow
 def test_preset_on_a_tiny_sweep(gpu, tmp_path, capsys, monkeypatch):
-    """The preset applies (float32, 2 + 2 iterations, pyramidal cone), its check passes, the sweep learns.
-
-    On this 1 s scene the preset leaves the box 1.65 cm from MuJoCo C float64 (measured), more than
-    the 1 cm the check allows; the tolerance is widened here so that the path that keeps the preset runs.
-    """
-    monkeypatch.setattr(push, "BOX_TOL", 0.05)
+    """The preset applies (float32, 4 + 4 iterations), its check passes within `push.BOX_TOL`, the sweep learns."""
     cfg = sweep.SweepConfig.from_dict(TINY).validate()
     assert cfg.push_config().resolved().uses_preset()
     assert sweep.run(cfg, str(tmp_path), progress=False, plots=False) == 0

@@ -1,4 +1,4 @@
-"""The native arm backend (saphari_jax/engine/native/arm.py) against its NumPy twin, MJX and the truth.
+"""The native arm backend (saphari_jax/envs/arm/native.py) against its NumPy twin, MJX and the truth.
 
 Oracles: `arm_twins.native_step` (MuJoCo C stepped one physics step at a time from Python,
 with the ground-truth contact torques from the constraint forces),
@@ -18,8 +18,8 @@ import arm_twins
 from experiments import push
 from saphari_jax.envs import arm
 from saphari_jax.engine.native import NativeBackendError, make_native_update
-from saphari_jax.engine.native import arm as native_arm
-from saphari_jax.engine.native.arm import NativeArm
+from saphari_jax.envs.arm import native as native_arm
+from saphari_jax.envs.arm.native import NativeArm
 from test_arm import K_INIT, KAPPA_V, mjx_push_line, native_run, push_line, smooth
 
 CONFIG = arm.ArmConfig(controller="actuators", duration=3.0)

@@ -32,6 +32,12 @@ class PushingConfig(scenes.SceneFields):
     slip_speed: float = setting(0.005, "box speed along x2 over which the friction falls from static to sliding",
                                 unit="m/s", lo=0, hi=1, lo_open=True, flag=False)
 
+    def native_simulator(self, nthread: int | None = None):
+        """This scene in MuJoCo C with the impedance law in actuators (`envs.pushing_native.NativePushing`)."""
+        from saphari_jax.envs.pushing_native import NativePushing
+
+        return NativePushing(self, nthread)
+
     @property
     def friction_drop_force(self) -> float:
         """N, static minus sliding friction force of the box on the table (its weight as the normal load)."""

@@ -164,6 +164,44 @@ def channel_direction(x_start, x_goal) -> np.ndarray:
     return u / np.linalg.norm(u)
 
 
+
+def _is_upright(m: mujoco.MjModel) -> bool:
+    try:
+        m.joint("box_yaw")
+    except KeyError:
+        return False
+    return True
+
+
+def box_centre_map(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(idx, offset), each (3,): the box centre is offset + qpos[idx] (m), for either box joint.
+
+    The free joint's qpos holds the centre itself; the upright box's three slides hold its
+    displacement from the body position.
+    """
+    if _is_upright(m):
+        idx = [int(m.jnt_qposadr[m.joint(f"box_x{i}").id]) for i in (1, 2, 3)]
+        return np.array(idx), np.array(m.body_pos[m.body("box").id], np.float64)
+    a = int(m.jnt_qposadr[m.joint("box").id])
+    return np.arange(a, a + 3), np.zeros(3)
+
+
+def box_pose(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, float]:
+    """Box centre (3,) m and yaw (rad) from one qpos (nq,), for either box joint."""
+    qpos = np.asarray(qpos)
+    idx, offset = box_centre_map(m)
+    if _is_upright(m):
+        return offset + qpos[idx], float(qpos[m.jnt_qposadr[m.joint("box_yaw").id]])
+    w, x, y, z = qpos[idx[0] + 3:idx[0] + 7]  # free joint: the quaternion follows the centre
+    return qpos[idx], float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def box_centres(m: mujoco.MjModel, states: np.ndarray, n_sub: int) -> np.ndarray:
+    """(B, N, 3) m: the box centre at the end of each control step, from recorded states."""
+    idx, offset = box_centre_map(m)
+    return offset + states[:, n_sub - 1::n_sub, 1 + idx]  # state columns: time, then qpos
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneFields:
     """The fields every env config of the pushing scene shares (`PushingConfig`, `ArmConfig`):

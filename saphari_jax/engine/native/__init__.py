@@ -6,8 +6,8 @@ physics step. Per rollout batch:
 
 1. the schedules and their actuator controls are computed in JAX from the policy
    parameters (`Schedule`);
-2. a simulator (`pushing.NativePushing`, `arm.NativeArm`; `make_simulator`) steps them with
-   `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
+2. the task's simulator (its config's `native_simulator`: `envs.pushing_native.NativePushing`,
+   `envs.arm.native.NativeArm`; `make_simulator`) steps them with `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
 3. the rollouts are scored by the engine's own scoring (`rollout.score`), and learning
    runs the engine's own loop (`learn.make_host_update`), so MJX and native differ only in
    who steps the physics.
@@ -31,16 +31,9 @@ from saphari_jax.cdmp import CDMPParams, cdmp_policy
 from saphari_jax.cpi2 import CPI2
 from saphari_jax.engine import learn
 from saphari_jax.engine.rollout import score
-from saphari_jax.types import Action, Cost, Obs, Policy, RolloutResult
+from saphari_jax.types import Action, Cost, NativeBackendError, Obs, Policy, RolloutResult
 
 ASYM_TOL = 1e-9  # relative |K - K^T| above which K is refused: the actuators realise symmetric K
-# config class name -> (module, simulator class): simulators load when first used
-SIMULATORS = {"PushingConfig": ("saphari_jax.engine.native.pushing", "NativePushing"),
-              "ArmConfig": ("saphari_jax.engine.native.arm", "NativeArm")}
-
-
-class NativeBackendError(ValueError):
-    """A policy or setting the native backend cannot run (use the MJX backend)."""
 
 
 class Schedule(NamedTuple):
@@ -122,24 +115,21 @@ def _dtype():
 
 
 def make_simulator(config, nthread: Optional[int] = None):
-    """The simulator of a config: `NativePushing` for a `PushingConfig`, `NativeArm` for an `ArmConfig`.
+    """The simulator of a task config: `config.native_simulator(nthread)`.
+
+    A task runs natively when its config has `native_simulator(nthread)`, returning an object
+    with `controls`, `simulate`, `observations`, `obs_type`, `x0`, `nthread` and `n_steps`
+    (`saphari_jax.envs.pushing_native.NativePushing`, `saphari_jax.envs.arm.native.NativeArm`).
 
     Raises:
-      NativeBackendError: an arm config whose controller is not "actuators".
-      TypeError: any other config.
+      NativeBackendError: a setting the task's simulator cannot run (the arm's "projected" controller).
+      TypeError: a config without a native simulator.
     """
-    import importlib
-
-    name = type(config).__name__
-    if name not in SIMULATORS:
-        raise TypeError(f"native backend: config must be one of {sorted(SIMULATORS)}, got {name}")
-    if getattr(config, "controller", "actuators") != "actuators":
-        raise NativeBackendError(
-            f"ArmConfig.controller = {config.controller!r}: the native backend runs the arm's "
-            "'actuators' controller only (the impedance law inside MuJoCo); pass "
-            "ArmConfig(controller='actuators') or use the MJX backend")
-    module, cls = SIMULATORS[name]
-    return getattr(importlib.import_module(module), cls)(config, nthread)
+    make = getattr(config, "native_simulator", None)
+    if not callable(make):
+        raise TypeError(f"native backend: {type(config).__name__} has no native simulator "
+                        "(PushingConfig and ArmConfig have one)")
+    return make(nthread)
 
 
 def _n_steps_check(name: str, config, basis: Basis) -> None:

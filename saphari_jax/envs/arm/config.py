@@ -14,6 +14,7 @@ import numpy as np
 from saphari_jax.config import setting
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs.pushing_config import X_GOAL, X_START  # m, the paper's x_t0 and x_tN
+from saphari_jax.types import NativeBackendError
 
 N_ARM = 7
 ARM_JOINTS = tuple(f"j{i}" for i in range(1, N_ARM + 1))
@@ -59,6 +60,21 @@ class ArmConfig(scenes.SceneFields):
                             lo_open=True, flag=False)
     limit_margin: float = setting(0.05, "IK solutions stay this far inside the joint ranges", unit="rad", lo=0,
                                   hi=0.5, flag=False)
+
+    def native_simulator(self, nthread: int | None = None):
+        """This task in MuJoCo C (`envs.arm.native.NativeArm`); controller "actuators" only.
+
+        Raises:
+          NativeBackendError: controller "projected" (its torque law runs in JAX, on MJX alone).
+        """
+        if self.controller != "actuators":
+            raise NativeBackendError(
+                f"ArmConfig.controller = {self.controller!r}: the native backend runs the arm's "
+                "'actuators' controller only (the impedance law inside MuJoCo); pass "
+                "ArmConfig(controller='actuators') or use the MJX backend")
+        from saphari_jax.envs.arm.native import NativeArm
+
+        return NativeArm(self, nthread)
 
 
 class ArmIndices(NamedTuple):
