@@ -2,6 +2,7 @@
 the command line builds its physics flags from these declarations)."""
 
 import dataclasses
+from typing import ClassVar
 
 import numpy as np
 
@@ -19,6 +20,8 @@ class PushingConfig(scenes.SceneFields):
     """Scene, rates and solver of the pushing task (`envs.scene.SceneFields`), the pusher's mass and
     the box's joint."""
 
+    # the native backend's simulator of this task, "module:class" (`saphari_jax.engine.native.make_simulator`)
+    native_simulator: ClassVar[str] = "saphari_jax.envs.pushing_native:NativePushing"
     pusher_mass: float = setting(1.0, "apparent end-effector mass", unit="kg", lo=0, hi=50, lo_open=True,
                                  flag=False)
     box_joint: str = setting("free", "the pusher's box: free (a box that can slide, turn and tip on the table) or "
@@ -31,12 +34,6 @@ class PushingConfig(scenes.SceneFields):
                                    lo=0, hi=0.9)
     slip_speed: float = setting(0.005, "box speed along x2 over which the friction falls from static to sliding",
                                 unit="m/s", lo=0, hi=1, lo_open=True, flag=False)
-
-    def native_simulator(self, nthread: int | None = None):
-        """This scene in MuJoCo C with the impedance law in actuators (`envs.pushing_native.NativePushing`)."""
-        from saphari_jax.envs.pushing_native import NativePushing
-
-        return NativePushing(self, nthread)
 
     @property
     def friction_drop_force(self) -> float:

@@ -6,7 +6,7 @@ physics step. Per rollout batch:
 
 1. the schedules and their actuator controls are computed in JAX from the policy
    parameters (`Schedule`);
-2. the task's simulator (its config's `native_simulator`: `envs.pushing_native.NativePushing`,
+2. the task's simulator (named by its config class: `envs.pushing_native.NativePushing`,
    `envs.arm.native.NativeArm`; `make_simulator`) steps them with `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
 3. the rollouts are scored by the engine's own scoring (`rollout.score`), and learning
    runs the engine's own loop (`learn.make_host_update`), so MJX and native differ only in
@@ -115,21 +115,24 @@ def _dtype():
 
 
 def make_simulator(config, nthread: Optional[int] = None):
-    """The simulator of a task config: `config.native_simulator(nthread)`.
+    """The simulator of a task config, named by the config class: `native_simulator = "module:class"`.
 
-    A task runs natively when its config has `native_simulator(nthread)`, returning an object
-    with `controls`, `simulate`, `observations`, `obs_type`, `x0`, `nthread` and `n_steps`
+    The class is built as `cls(config, nthread)` and has `controls`, `simulate`,
+    `observations`, `obs_type`, `x0`, `nthread` and `n_steps`
     (`saphari_jax.envs.pushing_native.NativePushing`, `saphari_jax.envs.arm.native.NativeArm`).
 
     Raises:
       NativeBackendError: a setting the task's simulator cannot run (the arm's "projected" controller).
       TypeError: a config without a native simulator.
     """
-    make = getattr(config, "native_simulator", None)
-    if not callable(make):
-        raise TypeError(f"native backend: {type(config).__name__} has no native simulator "
-                        "(PushingConfig and ArmConfig have one)")
-    return make(nthread)
+    import importlib
+
+    name = getattr(type(config), "native_simulator", None)
+    if not isinstance(name, str) or ":" not in name:
+        raise TypeError(f"native backend: {type(config).__name__} names no native simulator "
+                        "(PushingConfig and ArmConfig do)")
+    module, cls = name.split(":")
+    return getattr(importlib.import_module(module), cls)(config, nthread)
 
 
 def _n_steps_check(name: str, config, basis: Basis) -> None:

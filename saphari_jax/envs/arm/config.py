@@ -5,7 +5,7 @@ z = 0). Precision follows `jax_enable_x64` as in `envs.pushing` (default float64
 """
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import mujoco
@@ -14,7 +14,6 @@ import numpy as np
 from saphari_jax.config import setting
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs.pushing_config import X_GOAL, X_START  # m, the paper's x_t0 and x_tN
-from saphari_jax.types import NativeBackendError
 
 N_ARM = 7
 ARM_JOINTS = tuple(f"j{i}" for i in range(1, N_ARM + 1))
@@ -32,6 +31,8 @@ CONTROLLERS = ("projected", "actuators")
 class ArmConfig(scenes.SceneFields):
     """Scene, rates and solver of the arm pushing task (`envs.scene.SceneFields`), its controller and IK."""
 
+    # the native backend's simulator of this task, "module:class" (`saphari_jax.engine.native.make_simulator`)
+    native_simulator: ClassVar[str] = "saphari_jax.envs.arm.native:NativeArm"
     with_box: bool = setting(True, "false: the box waits aside and the pusher cannot touch it", kind="bool",
                              flag=False)
     x_start: tuple = setting(tuple(X_START), "pusher start; the box is placed ahead of it", kind="reals", size=3,
@@ -60,21 +61,6 @@ class ArmConfig(scenes.SceneFields):
                             lo_open=True, flag=False)
     limit_margin: float = setting(0.05, "IK solutions stay this far inside the joint ranges", unit="rad", lo=0,
                                   hi=0.5, flag=False)
-
-    def native_simulator(self, nthread: int | None = None):
-        """This task in MuJoCo C (`envs.arm.native.NativeArm`); controller "actuators" only.
-
-        Raises:
-          NativeBackendError: controller "projected" (its torque law runs in JAX, on MJX alone).
-        """
-        if self.controller != "actuators":
-            raise NativeBackendError(
-                f"ArmConfig.controller = {self.controller!r}: the native backend runs the arm's "
-                "'actuators' controller only (the impedance law inside MuJoCo); pass "
-                "ArmConfig(controller='actuators') or use the MJX backend")
-        from saphari_jax.envs.arm.native import NativeArm
-
-        return NativeArm(self, nthread)
 
 
 class ArmIndices(NamedTuple):

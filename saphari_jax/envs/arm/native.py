@@ -61,8 +61,11 @@ import numpy as np
 from mujoco import batch as mj_batch
 from mujoco import rollout as mj_rollout
 
-from saphari_jax.envs.arm import config as arm_config, env as arm_env, model as arm_model
+from saphari_jax.envs.arm.config import N_ARM, ArmConfig, ArmIndices, arm_indices
+from saphari_jax.envs.arm.env import ArmObs
+from saphari_jax.envs.arm.model import impedance_controls, mj_model, native_data
 from saphari_jax.envs.scene import box_centres
+from saphari_jax.types import NativeBackendError
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel (act, plugin: empty here)
 _DSBL = mujoco.mjtDisableBit
@@ -71,7 +74,7 @@ CHUNK = 2048  # states per `mujoco.batch` call of the observation pass
 CHECK_TOL = 1e-9  # relative: pass_model's M, bias - passive and J against the simulated model's
 
 
-def pass_model(config: arm_config.ArmConfig, m: mujoco.MjModel, ix: arm_config.ArmIndices) -> mujoco.MjModel:
+def pass_model(config: ArmConfig, m: mujoco.MjModel, ix: ArmIndices) -> mujoco.MjModel:
     """The model of the observation pass: `m`'s bodies and dofs without actuators, contacts,
     constraints, sensors and gravity (module docstring), `m`'s joint damping.
 
@@ -79,16 +82,16 @@ def pass_model(config: arm_config.ArmConfig, m: mujoco.MjModel, ix: arm_config.A
       RuntimeError: its M, bias - passive or site Jacobian on the arm's dofs differ from `m`'s
         at random states (e.g. an arm body without full gravcomp).
     """
-    p = arm_model.mj_model(dataclasses.replace(config, controller="projected"))
+    p = mj_model(dataclasses.replace(config, controller="projected"))
     if (p.nq, p.nv, p.nbody) != (m.nq, m.nv, m.nbody) or not np.array_equal(p.M_colind, m.M_colind):
         raise RuntimeError("pass_model: the arm without actuators has another tree than the simulated one")
     p.dof_damping[:], p.dof_dampingpoly[:] = m.dof_damping, m.dof_dampingpoly
     p.opt.disableflags |= int(_PASS_OFF)
     rng = np.random.default_rng(0)
-    dm, dp = arm_model.native_data(m), mujoco.MjData(p)
+    dm, dp = native_data(m), mujoco.MjData(p)
     site_p = p.site("pusher").id
     for _ in range(3):
-        dm.qpos[ix.qadr] += 0.3 * rng.standard_normal(arm_config.N_ARM)
+        dm.qpos[ix.qadr] += 0.3 * rng.standard_normal(N_ARM)
         dm.qvel[:] = rng.standard_normal(m.nv)
         dp.qpos[:], dp.qvel[:] = dm.qpos, dm.qvel
         terms = []
@@ -107,7 +110,7 @@ def pass_model(config: arm_config.ArmConfig, m: mujoco.MjModel, ix: arm_config.A
     return p
 
 
-def _site_jacobian(m: mujoco.MjModel, ix: arm_config.ArmIndices, site_x, axis, anchor) -> np.ndarray:
+def _site_jacobian(m: mujoco.MjModel, ix: ArmIndices, site_x, axis, anchor) -> np.ndarray:
     """(S, 6, 7) site Jacobian on the arm's hinges: rows [z_j x (x - a_j); z_j].
 
     site_x (S, 3) m; axis, anchor (S, njnt, 3): `xaxis`, `xanchor` of S states.
@@ -121,18 +124,20 @@ def _site_jacobian(m: mujoco.MjModel, ix: arm_config.ArmIndices, site_x, axis, a
 class NativeArm:
     """The native arm simulator: model with actuators and sensors, one MjData per thread."""
 
-    obs_type = arm_env.ArmObs
+    obs_type = ArmObs
 
-    def __init__(self, config: arm_config.ArmConfig, nthread: Optional[int] = None):
+    def __init__(self, config: ArmConfig, nthread: Optional[int] = None):
         self.config = config.validate()
         if config.controller != "actuators":
-            raise ValueError(f"NativeArm: ArmConfig.controller = {config.controller!r}; the native "
-                             "backend runs controller='actuators' only")
-        m = self.model = arm_model.mj_model(config, sensors=True)
-        self.ix = arm_config.arm_indices(m)
+            raise NativeBackendError(
+                f"ArmConfig.controller = {config.controller!r}: the native backend runs the arm's "
+                "'actuators' controller only (the impedance law inside MuJoCo); pass "
+                "ArmConfig(controller='actuators') or use the MJX backend")
+        m = self.model = mj_model(config, sensors=True)
+        self.ix = arm_indices(m)
         self.nthread = int(nthread or os.cpu_count() or 1)
         self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
-        d = arm_model.native_data(m)
+        d = native_data(m)
         self.state0 = np.empty(mujoco.mj_stateSize(m, _STATE))
         mujoco.mj_getState(m, d, self.state0, _STATE)
         self.x0 = np.array(d.site_xpos[self.ix.site])  # (3,) m, the pusher at the start
@@ -144,7 +149,7 @@ class NativeArm:
         # the arm block of M's CSR entries: (row, column) in 0..6 and the entry index
         rows = np.repeat(np.arange(m.nv), m.M_rownnz)
         loc = np.full(m.nv, -1)
-        loc[self.ix.dadr] = np.arange(arm_config.N_ARM)
+        loc[self.ix.dadr] = np.arange(N_ARM)
         keep = (loc[rows] >= 0) & (loc[m.M_colind] >= 0)
         self._m_entries = (loc[rows][keep], loc[m.M_colind][keep], np.flatnonzero(keep))
         self._site = self.pass_model.site("pusher").id
@@ -155,7 +160,7 @@ class NativeArm:
     @staticmethod
     def controls(x_d: jax.Array, k: jax.Array, kappa_v: jax.Array) -> jax.Array:
         """ctrl (15,) of one control step (traceable)."""
-        return arm_model.impedance_controls(x_d, k, kappa_v)
+        return impedance_controls(x_d, k, kappa_v)
 
     def simulate(self, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ctrl (B, N, 15) -> states (B, N n_sub, nstate), sensordata (B, N n_sub, 13).
@@ -196,7 +201,7 @@ class NativeArm:
         k, ix, (r, c, e) = q.shape[0], self.ix, self._m_entries
         bq[:k], bv[:k] = q, v
         bt.forward(None if k == CHUNK else np.arange(k), stage=mujoco.mjtStage.mjSTAGE_VEL)
-        mk = np.zeros((k, arm_config.N_ARM, arm_config.N_ARM))
+        mk = np.zeros((k, N_ARM, N_ARM))
         mk[:, r, c] = bm[:k, e]
         mk[:, c, r] = bm[:k, e]
         site_x = sx[:k, self._site]
@@ -222,7 +227,7 @@ class NativeArm:
           the least-squares wrench w with J^T w = tau.
         """
         s = q.shape[0]
-        outputs = (np.empty((s, 3)), np.empty((s, 3)), np.empty((s, arm_config.N_ARM)), np.empty((s, 3)))
+        outputs = (np.empty((s, 3)), np.empty((s, 3)), np.empty((s, N_ARM)), np.empty((s, 3)))
         starts = list(range(0, s, CHUNK))
         nw = max(1, min(self.nthread, len(starts)))
         batches = self._worker_batches(nw)
@@ -247,7 +252,7 @@ class NativeArm:
         and f_ext at every s.
         """
         b, ns, _ = states.shape
-        n, n_sub, na, dadr = ns // self.n_sub, self.n_sub, arm_config.N_ARM, self.ix.dadr
+        n, n_sub, na, dadr = ns // self.n_sub, self.n_sub, N_ARM, self.ix.dadr
         x, xd = np.empty((b, n + 1, 3)), np.empty((b, n + 1, 3))
         x[:, :n], xd[:, :n] = sens[:, ::n_sub, na:na + 3], sens[:, ::n_sub, na + 3:na + 6]
         ends = n_sub * np.arange(n + 1)  # trajectory rows at the control steps
