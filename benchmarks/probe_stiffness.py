@@ -3,6 +3,7 @@
     python -m benchmarks.probe_stiffness                      # every candidate, the default's seeds and rollouts
     python -m benchmarks.probe_stiffness --only default sym_proj_0.05 --seeds 0 1 --rollouts 200
     python -m benchmarks.probe_stiffness --scaled                # what stiffness buys, no learning (seconds)
+    python -m benchmarks.probe_stiffness --randomised            # the same under a box never alike (a minute)
 
 Every candidate is a whole `saphari-jax push` run (its own folder under --out) whose learners run
 beside the same learners with the stiffness exploration off (`PushConfig.ablation`). Per candidate
@@ -17,6 +18,14 @@ benchmarks/results/probe_stiffness.json and .md.
 candidate) with its stiffness scaled by 1, 2 and 4 everywhere, in each scene, scored by the
 project's cost and split by phase (eq. 24's window, after it). It shows where stiffness pays
 under eqs. (22)-(24). Writes benchmarks/results/probe_stiffness_scaled.json.
+
+`--randomised` asks the same of a load that changes from rollout to rollout, the case where
+compliance should cost most: the same ramp, K scaled by 1, 2 and 4, on boxes of 0.5, 2 and 4 kg
+whose friction coefficient is drawn from 0.5x to 1.5x the scene's 0.5 (`RANDOM_FRICTION`, one
+rollout per draw, the attractors fixed as a learner's must be). Per box and scale: the window's
+velocity error over the draws (mean, spread), the window's cost terms averaged over them, and the
+factor by which w_vel would have to grow for the stiffer policy to pay inside the window. Writes
+benchmarks/results/probe_stiffness_randomised.json.
 """
 
 from __future__ import annotations
@@ -46,6 +55,11 @@ CANDIDATES = {
     "stick_slip_sym_proj_0.05": {"noise_model": "sym_proj", "p_factor": 0.05, "physics": STICK_SLIP},
     "stick_slip_2kg_sym_proj_0.05": {"noise_model": "sym_proj", "p_factor": 0.05,
                                      "physics": {**STICK_SLIP, "box_mass": 2.0}},
+    # the paper's rule that w_vel keeps the velocity term primary, applied to a 4 kg box: at the
+    # paper's 7e5 the w_ext term is five times the velocity term there (`--randomised`)
+    "box_4kg_w_vel_x10": {"w_vel": 7e6, "physics": {"box_mass": 4.0}},
+    "box_4kg_w_vel_x10_sym_proj_0.05": {"w_vel": 7e6, "noise_model": "sym_proj", "p_factor": 0.05,
+                                        "physics": {"box_mass": 4.0}},
 }
 SHORT = {0: "Fig. 3 window", 1: "Fig. 3 peak", 2: "Fig. 4 force", 3: "cost falls", 4: "needs stiffness",
          5: "stiffens in the push"}
@@ -63,9 +77,14 @@ def main() -> None:
     ap.add_argument("--results", default=str(OUT), help="folder of the result files (default: %(default)s)")
     ap.add_argument("--append", action="store_true", help="keep the other candidates' rows of an earlier table")
     ap.add_argument("--scaled", action="store_true", help="only the scaled-stiffness table (no learning)")
+    ap.add_argument("--randomised", action="store_true",
+                    help="only the scaled-stiffness table under per-rollout friction draws (no learning)")
     args = ap.parse_args()
     if args.scaled:
         scaled(Path(args.results) / "probe_stiffness_scaled.json")
+        return
+    if args.randomised:
+        randomised(Path(args.results) / "probe_stiffness_randomised.json")
         return
     names = args.only or list(CANDIDATES)
     base = Path(args.results) / f"probe_stiffness{args.tag}"
@@ -144,6 +163,75 @@ def scaled(out: Path) -> list[dict]:
                   flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"software": report.software(), "rows": rows}, indent=1))
+    return rows
+
+
+RANDOM_FRICTION = (0.5, 0.75, 1.0, 1.25, 1.5)  # x the scene's box friction, one rollout each
+RANDOM_MASSES = (0.5, 2.0, 4.0)  # kg
+
+
+def _ramp_terms(cfg, scales: tuple) -> list[dict]:
+    """Per stiffness scale: the window's cost terms and |v2 - v_target| of the 0.1 m/s ramp in `cfg`'s scene."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from benchmarks.probe_scene import candidates
+    from experiments import push, report
+    from saphari_jax.basis import make_basis
+    from saphari_jax.cdmp import CDMPParams
+    from saphari_jax.costs import pushing_cost
+    from saphari_jax.engine.native import native_batched_rollout
+
+    pcfg = cfg.physics_config()
+    basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
+    th = candidates(cfg, basis)["ramp_0.1"]
+    n = len(scales)
+    params = CDMPParams(jnp.stack([th.theta_x] * n)[:, None], jnp.stack([th.theta_p * a for a in scales])[:, None],
+                        jnp.stack([th.kappa_v] * n))
+    w = push.make_weights(cfg, jnp.float64)
+    res = native_batched_rollout(pcfg, basis, pushing_cost("force"), trace=True)(
+        params, w, jax.random.split(jax.random.key(0), n))
+    met = jax.device_get(res.metrics)
+    mk = report.phase_masks(np.asarray(res.trace.obs.t[0]), push.target_window(cfg))["window"]
+    v2 = np.asarray(res.trace.obs.xd[:, :, 1])
+    return [{"gain": float(w.w_gain * met["k_eig"][i][mk].sum()), "ext": float(w.w_ext * met["f_ext"][i][mk].sum()),
+             "vel": float(w.w_vel * met["vel_err"][i][mk].sum()),
+             "speed_err": float(np.mean(np.abs(v2[i][mk] - cfg.v_target)))} for i in range(n)]
+
+
+def randomised(out: Path) -> list[dict]:
+    """The scaled ramp under per-rollout friction draws, per box mass (module docstring)."""
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from experiments import push, report
+
+    scales, rows = (1.0, 2.0, 4.0), []
+    mu0 = push.PushConfig().physics_config().scene_spec.box_friction
+    for mass in RANDOM_MASSES:
+        # the ramp's fit depends on the path alone, so every draw runs the same policies
+        draws = [_ramp_terms(push.PushConfig(backend="native", physics={"box_mass": mass, "box_friction": mu0 * f}),
+                             scales) for f in RANDOM_FRICTION]
+        for i, a in enumerate(scales):
+            err = [d[i]["speed_err"] for d in draws]
+            r = {"box_mass": mass, "friction": [mu0 * f for f in RANDOM_FRICTION], "stiffness_scale": a,
+                 "window_speed_err_mean": float(np.mean(err)), "window_speed_err_spread": float(np.ptp(err)),
+                 **{f"window_{t}": float(np.mean([d[i][t] for d in draws])) for t in ("gain", "ext", "vel")}}
+            if i:
+                base = rows[-i]
+                saved = base["window_vel"] - r["window_vel"]
+                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
+                r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None
+            rows.append(r)
+            print(f"probe_stiffness --randomised: {mass:g} kg, K x{a:g}: window |v2 - 0.1| "
+                  f"{r['window_speed_err_mean']:.4f} m/s (spread {r['window_speed_err_spread']:.4f}); gain "
+                  f"{r['window_gain']:.3g} ext {r['window_ext']:.3g} vel {r['window_vel']:.3g}; pays if w_vel x "
+                  f"{r.get('break_even_w_vel_factor')}", flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    report.write_json(str(out), {"software": report.software(), "command": "python -m benchmarks.probe_stiffness "
+                                 "--randomised", "rows": rows})
     return rows
 
 

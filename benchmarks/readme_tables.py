@@ -5,7 +5,8 @@
 
 A table sits between `<!-- table:NAME -->` and `<!-- /table -->`; NAME is a function below.
 Its inputs: benchmarks/results/probe_scene*.json (`python -m benchmarks.probe_scene [--grid]`),
-benchmarks/results/probe_stiffness*.json (`python -m benchmarks.probe_stiffness [--scaled]`)
+benchmarks/results/probe_stiffness*.json (`python -m benchmarks.probe_stiffness [--scaled | --randomised]`),
+benchmarks/results/probe_gpu_preset.json (`python -m benchmarks.probe_gpu_preset`)
 and benchmarks/results/pushing/*/ (`python -m benchmarks.pushing_results`).
 """
 
@@ -214,6 +215,19 @@ def stiffness_scaled() -> str:
                 "after: w_gain term", "after: w_ext term", "window \\|v₂ − 0.1\\| [m/s]"], out)
 
 
+def stiffness_randomised() -> str:
+    """The scaled ramp under per-rollout friction draws (`probe_stiffness_randomised.json`)."""
+    d = _load(RES / "probe_stiffness_randomised.json") or {"rows": []}
+    pays = lambda r: "" if "break_even_w_vel_factor" not in r else (  # noqa: E731
+        "never" if r["break_even_w_vel_factor"] is None else f"{r['break_even_w_vel_factor']:.1f}x")
+    out = [[f"{r['box_mass']:g}", f"{r['stiffness_scale']:g}", f"{r['window_speed_err_mean']:.4f}",
+            f"{r['window_speed_err_spread']:.4f}", f"{r['window_gain']:.3g}", f"{r['window_ext']:.3g}",
+            f"{r['window_vel']:.3g}", pays(r)] for r in d["rows"]]
+    return _md(["box [kg]", "K scale", "window \\|v₂ − 0.1\\| [m/s], mean over draws", "its spread (max − min)",
+                "window: w_gain term", "window: w_ext term", "window: w_vel term",
+                "w_vel must grow by this for K scale to pay"], out)
+
+
 def gpu_preset() -> str:
     d = _load(RES / "probe_gpu_preset.json")
     if d is None:
@@ -225,7 +239,8 @@ def gpu_preset() -> str:
 
 
 TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,
-                                  stiffness_probe, stiffness_scaled)}
+                                  stiffness_probe, stiffness_scaled,
+                                  stiffness_randomised)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 
