@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import report
+from experiments.bench import _fmt
 
 VARIANTS = {  # PushingConfig overrides; names as in benchmarks/bench.py where they exist there
     "default": {},  # 4 / 8, elliptic
@@ -102,19 +103,12 @@ class Recorder:
 
 
 def _f(v, nd=3):
-    if v is None:
-        return ""
+    """A table cell: `experiments.bench._fmt`, with yes / no for flags and inf / nan unscaled."""
     if isinstance(v, bool):
         return "yes" if v else "no"
-    if isinstance(v, float):
-        if not np.isfinite(v):
-            return str(v)
-        if abs(v) >= 1e6:
-            return f"{v / 1e6:.2f} M"
-        if abs(v) >= 1e3:
-            return f"{v / 1e3:.1f} k"
-        return f"{v:.{nd}g}"
-    return str(v)
+    if isinstance(v, float) and not np.isfinite(v):
+        return str(v)
+    return _fmt(v, nd)
 
 
 def _solver_str(ov: dict) -> str:

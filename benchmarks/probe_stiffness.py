@@ -116,62 +116,12 @@ def main() -> None:
 SCALED_SCENES = {"edge (0.5 kg, mu 0.5)": {}, "2 kg box": {"box_mass": 2.0}, "stick-slip (1 kg, mu 0.8 -> 0.4)": STICK_SLIP}
 
 
-def scaled(out: Path) -> list[dict]:
-    """Cost terms by phase of the 0.1 m/s ramp with its stiffness scaled (module docstring)."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    jax.config.update("jax_enable_x64", True)
-    from benchmarks.probe_scene import candidates
-    from experiments import push, report
-    from saphari_jax.basis import make_basis
-    from saphari_jax.cdmp import CDMPParams
-    from saphari_jax.costs import pushing_cost
-    from saphari_jax.engine.native import native_batched_rollout
-
-    rows = []
-    for scene, phys in SCALED_SCENES.items():
-        cfg = push.PushConfig(backend="native", physics=phys)
-        pcfg = cfg.physics_config()
-        basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
-        th = candidates(cfg, basis)["ramp_0.1"]
-        scales = (1.0, 2.0, 4.0)
-        params = CDMPParams(jnp.stack([th.theta_x] * 3)[:, None], jnp.stack([th.theta_p * a for a in scales])[:, None],
-                            jnp.stack([th.kappa_v] * 3))
-        w = push.make_weights(cfg, jnp.float64)
-        res = native_batched_rollout(pcfg, basis, pushing_cost("force"), trace=True)(
-            params, w, jax.random.split(jax.random.key(0), 3))
-        met = jax.device_get(res.metrics)
-        t = np.asarray(res.trace.obs.t[0])
-        masks = report.phase_masks(t, push.target_window(cfg))
-        for i, a in enumerate(scales):
-            r = {"scene": scene, "physics": phys, "stiffness_scale": a, "total": float(res.phi[i])}
-            for ph in ("window", "after"):
-                mk = masks[ph]
-                r[f"{ph}_gain"] = float(w.w_gain * met["k_eig"][i][mk].sum())
-                r[f"{ph}_ext"] = float(w.w_ext * met["f_ext"][i][mk].sum())
-                r[f"{ph}_vel"] = float(w.w_vel * met["vel_err"][i][mk].sum())
-                r[f"{ph}_acc"] = float(w.w_acc * met["acc"][i][mk].sum())
-                r["total"] += r[f"{ph}_gain"] + r[f"{ph}_ext"] + r[f"{ph}_vel"] + r[f"{ph}_acc"]
-            v2 = np.asarray(res.trace.obs.xd[i, :, 1])
-            r["window_speed_err"] = float(np.mean(np.abs(v2[masks["window"]] - cfg.v_target)))
-            rows.append(r)
-            print(f"probe_stiffness --scaled: {scene} K x{a:g}: total {r['total']:.4g}; window: gain "
-                  f"{r['window_gain']:.3g} ext {r['window_ext']:.3g} vel {r['window_vel']:.3g}; after: gain "
-                  f"{r['after_gain']:.3g} ext {r['after_ext']:.3g}; window |v2 - 0.1| {r['window_speed_err']:.4f} m/s",
-                  flush=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"software": report.software(), "rows": rows}, indent=1))
-    return rows
-
-
-RANDOM_FRICTION = (0.5, 0.75, 1.0, 1.25, 1.5)  # x the scene's box friction, one rollout each
-RANDOM_MASSES = (0.5, 2.0, 4.0)  # kg
-
-
 def _ramp_terms(cfg, scales: tuple) -> list[dict]:
-    """Per stiffness scale: the window's cost terms and |v2 - v_target| of the 0.1 m/s ramp in `cfg`'s scene."""
+    """The 0.1 m/s ramp in `cfg`'s scene with its stiffness scaled by each of `scales`.
+
+    Per scale: the cost S(tau_0) ("total"), each term of eqs. (22)-(23) summed over the window
+    and after it ("window_gain", ..., "after_acc") and the window's |v2 - v_target| (m/s).
+    """
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -193,11 +143,48 @@ def _ramp_terms(cfg, scales: tuple) -> list[dict]:
     res = native_batched_rollout(pcfg, basis, pushing_cost("force"), trace=True)(
         params, w, jax.random.split(jax.random.key(0), n))
     met = jax.device_get(res.metrics)
-    mk = report.phase_masks(np.asarray(res.trace.obs.t[0]), push.target_window(cfg))["window"]
-    v2 = np.asarray(res.trace.obs.xd[:, :, 1])
-    return [{"gain": float(w.w_gain * met["k_eig"][i][mk].sum()), "ext": float(w.w_ext * met["f_ext"][i][mk].sum()),
-             "vel": float(w.w_vel * met["vel_err"][i][mk].sum()),
-             "speed_err": float(np.mean(np.abs(v2[i][mk] - cfg.v_target)))} for i in range(n)]
+    masks = report.phase_masks(np.asarray(res.trace.obs.t[0]), push.target_window(cfg))
+    weight = {"gain": (w.w_gain, "k_eig"), "ext": (w.w_ext, "f_ext"), "vel": (w.w_vel, "vel_err"),
+              "acc": (w.w_acc, "acc")}
+    out = []
+    for i in range(n):
+        r = {"total": float(res.phi[i])}
+        for ph in ("window", "after"):
+            for term, (wt, key) in weight.items():
+                r[f"{ph}_{term}"] = float(wt * met[key][i][masks[ph]].sum())
+            r["total"] += sum(r[f"{ph}_{term}"] for term in weight)
+        v2 = np.asarray(res.trace.obs.xd[i, :, 1])
+        r["window_speed_err"] = float(np.mean(np.abs(v2[masks["window"]] - cfg.v_target)))
+        out.append(r)
+    return out
+
+
+def scaled(out: Path) -> list[dict]:
+    """Cost terms by phase of the 0.1 m/s ramp with its stiffness scaled (module docstring)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from experiments import push, report
+
+    rows, scales = [], (1.0, 2.0, 4.0)
+    for scene, phys in SCALED_SCENES.items():
+        terms = _ramp_terms(push.PushConfig(backend="native", physics=phys), scales)
+        for a, t in zip(scales, terms):
+            r = {"scene": scene, "physics": phys, "stiffness_scale": a,
+                 **{k: t[k] for k in ("total", "window_gain", "window_ext", "window_vel", "window_acc",
+                                      "after_gain", "after_ext", "after_vel", "after_acc", "window_speed_err")}}
+            rows.append(r)
+            print(f"probe_stiffness --scaled: {scene} K x{a:g}: total {r['total']:.4g}; window: gain "
+                  f"{r['window_gain']:.3g} ext {r['window_ext']:.3g} vel {r['window_vel']:.3g}; after: gain "
+                  f"{r['after_gain']:.3g} ext {r['after_ext']:.3g}; window |v2 - 0.1| {r['window_speed_err']:.4f} m/s",
+                  flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"software": report.software(), "rows": rows}, indent=1))
+    return rows
+
+
+RANDOM_FRICTION = (0.5, 0.75, 1.0, 1.25, 1.5)  # x the scene's box friction, one rollout each
+RANDOM_MASSES = (0.5, 2.0, 4.0)  # kg
 
 
 def randomised(out: Path) -> list[dict]:
@@ -214,13 +201,16 @@ def randomised(out: Path) -> list[dict]:
         # the ramp's fit depends on the path alone, so every draw runs the same policies
         draws = [_ramp_terms(push.PushConfig(backend="native", physics={"box_mass": mass, "box_friction": mu0 * f}),
                              scales) for f in RANDOM_FRICTION]
+        base = None  # the row of K x 1
         for i, a in enumerate(scales):
-            err = [d[i]["speed_err"] for d in draws]
+            err = [d[i]["window_speed_err"] for d in draws]
             r = {"box_mass": mass, "friction": [mu0 * f for f in RANDOM_FRICTION], "stiffness_scale": a,
                  "window_speed_err_mean": float(np.mean(err)), "window_speed_err_spread": float(np.ptp(err)),
-                 **{f"window_{t}": float(np.mean([d[i][t] for d in draws])) for t in ("gain", "ext", "vel")}}
-            if i:
-                base = rows[-i]
+                 **{f"window_{t}": float(np.mean([d[i][f"window_{t}"] for d in draws]))
+                    for t in ("gain", "ext", "vel")}}
+            if base is None:
+                base = r
+            else:
                 saved = base["window_vel"] - r["window_vel"]
                 paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
                 r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None

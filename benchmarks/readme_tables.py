@@ -238,9 +238,8 @@ def gpu_preset() -> str:
                 f"check ({1e3 * d['rows'][0]['tolerance_m']:.0f} mm)"], rows) + f"\n\n(measured on {d['machine']})"
 
 
-TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity, warm_start,
-                                  stiffness_probe, stiffness_scaled,
-                                  stiffness_randomised)}
+TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
+                                  warm_start, stiffness_probe, stiffness_scaled, stiffness_randomised)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 

@@ -117,8 +117,9 @@ class PushConfig:
                          "torques come from its joint torques)", choices=tuple(sorted(ROBOTS)))
     backend: str = setting("auto", "the physics engine: native (MuJoCo in C on the CPU's cores), mjx (MuJoCo "
                            "in JAX, for a GPU) or auto (native on a CPU, else mjx)", choices=BACKENDS)
-    gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with 4 line-search iterations (8 otherwise), kept "
-                               "only while the box lands within 1 cm of where float64 MuJoCo in C puts it",
+    gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with 4 line-search iterations "
+                               "(8 otherwise), kept only while the box lands within 1 cm of where float64 MuJoCo "
+                               "in C puts it",
                                kind="bool")
     physics: dict = setting({}, "PushingConfig (pusher) or ArmConfig (arm) overrides", kind="object", flag=False)
 

@@ -24,7 +24,8 @@ REGISTRY: Mapping[str, tuple[str, str | None]] = MappingProxyType({
     "pushing": ("saphari_jax.envs.pushing", "PushingConfig"),
     "arm": ("saphari_jax.envs.arm", "ArmConfig"),
 })
-_SUBMODULES = ("arm", "pushing", "pushing_config", "pushing_native", "reaching", "scene", "toy")  # public; loaded on first access
+# public; loaded on first access
+_SUBMODULES = ("arm", "pushing", "pushing_config", "pushing_native", "reaching", "scene", "toy")
 
 
 def names() -> tuple[str, ...]:

@@ -7,7 +7,8 @@ physics step. Per rollout batch:
 1. the schedules and their actuator controls are computed in JAX from the policy
    parameters (`Schedule`);
 2. the task's simulator (named by its config class: `envs.pushing_native.NativePushing`,
-   `envs.arm.native.NativeArm`; `make_simulator`) steps them with `mujoco.rollout` over `nthread` threads and returns per-control-step observations;
+   `envs.arm.native.NativeArm`; `make_simulator`) steps them with `mujoco.rollout` over
+   `nthread` threads and returns per-control-step observations;
 3. the rollouts are scored by the engine's own scoring (`rollout.score`), and learning
    runs the engine's own loop (`learn.make_host_update`), so MJX and native differ only in
    who steps the physics.
