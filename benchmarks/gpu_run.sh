@@ -1,34 +1,38 @@
 #!/usr/bin/env bash
-# The GPU measurements of the pushing scene, in the order they are run on one GPU machine.
+# The GPU measurements, in the order they are run on one GPU machine (each part fits one call there).
 #
-#   bash benchmarks/gpu_run.sh OUT [sweep] [mjx] [acc] [warp]
+#   bash benchmarks/gpu_run.sh OUT PART...
 #
-# sweep: the 1024-learner sweep through the CLI (4 noise levels x 256 random seeds x 150
-#        rollouts; the GPU preset and its physics check apply), wall time included
-# mjx:   raw mjx.step against the full pushing step per solver variant and batch
-# acc:   the box after 10 s of the demonstration, MJX float32 against MuJoCo C float64
-# warp:  MuJoCo Warp and MJX-on-Warp on the same scene (needs mujoco-warp and warp-lang)
-# Results: OUT/sweep1024/ (summary.json, results.csv.gz, wall_s.txt) and OUT/gpu_scene_*.json/.md.
+# native: the engines' throughput, MuJoCo C over this host's threads (benchmarks.bench_engines)
+# mjx:    ... MJX (JAX, float32 with the GPU preset)
+# warp:   ... MuJoCo Warp (needs the [warp] extra), the box after 10 s against MuJoCo C float64, and
+#         the fit of `--backend auto`'s throughput model (saphari_jax/engine/throughput.json, also OUT/)
+# sweep:  the 1024-learner sweep through the CLI (4 noise levels x 256 random seeds x 150 rollouts,
+#         --backend auto), wall time in OUT/sweep1024/wall_s.txt
+# push:   the default `saphari-jax push` through the CLI (--backend auto), wall time in OUT/push_default/wall_s.txt
+# Each part merges its rows into OUT/engines.json.
 set -u
 out=${1:?OUT folder}; shift
 mkdir -p "$out"
-tag=$(date -u +%Y%m%d)
+bench() { python3 -m benchmarks.bench_engines --out "$out" --merge "$@" 2>&1 | grep -v '^Warp CUDA'; }
 for part in "$@"; do
   case $part in
+    native) bench --parts native arm --arm-batches 16 512 ;;
+    mjx)    bench --parts mjx --mjx-batches 512 8192 ;;
+    warp)   bench --parts warp arm --native-batches --arm-batches 512 8192 32768 --accuracy --fit
+            cp saphari_jax/engine/throughput.json "$out/" ;;
     sweep)
       SECONDS=0
       python3 -m saphari_jax.cli sweep --xi-x 0.005 0.01 0.02 0.04 --seeds $(seq 0 255) --rollouts 150 --ablation false \
-        --no-plots --no-progress --out "$out/sweep1024" 2>&1 | tail -6
+        --no-plots --no-progress --out "$out/sweep1024" > "$out/sweep1024.log" 2>&1
       echo "$SECONDS" > "$out/sweep1024/wall_s.txt"
+      tail -8 "$out/sweep1024.log"
       rm -f "$out/sweep1024/checkpoint.npz"; gzip -f "$out/sweep1024/results.csv" ;;
-    mjx)
-      python3 -m benchmarks.bench_gpu_scene --parts mjx --variants default ls4 fast fast_pyramidal_ls2 \
-        --batches 8192 32768 131072 --out "$out" --tag "${tag}_mjx" --budget-s 240 2>&1 | tail -12 ;;
-    acc)
-      python3 -m benchmarks.bench_gpu_scene --parts acc --variants default ls4 fast fast_pyramidal_ls2 --out "$out" \
-        --tag "${tag}_acc" --budget-s 120 2>&1 | tail -8 ;;
-    warp)
-      python3 -m benchmarks.bench_gpu_scene --parts warp mjxwarp --variants default ls4 \
-        --warp-batches 32768 131072 --mjxwarp-batches 32768 --out "$out" --tag "${tag}_warp" --budget-s 240 2>&1 | tail -12 ;;
+    push)
+      SECONDS=0
+      python3 -m saphari_jax.cli push --no-progress --out "$out/push_default" > "$out/push_default.log" 2>&1
+      echo "$SECONDS" > "$out/push_default/wall_s.txt"
+      tail -8 "$out/push_default.log"
+      rm -f "$out/push_default/checkpoint.npz" ;;
   esac
 done

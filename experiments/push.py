@@ -26,8 +26,11 @@ from saphari_jax.config import setting
 from saphari_jax.engine import parallel
 
 
+# MuJoCo Warp shares the GPU with JAX: JAX takes its memory as it needs it, not 75 % of the card up front
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
 ROBOTS = {"pusher": "pushing", "arm": "arm"}  # robot -> module under saphari_jax.envs
-BACKENDS = ("auto", "mjx", "native")
+BACKENDS = ("auto", "mjx", "native", "warp")
 MAX_ROLLOUTS = 100_000  # per learner
 # cost weights are at most this (the paper's largest is 7e5): far beyond it a rollout's summed cost
 # overflows, and every update is then skipped
@@ -116,7 +119,9 @@ class PushConfig:
     robot: str = setting("pusher", "pusher (a floating end-effector, fast) or arm (a 7-joint arm; the external "
                          "torques come from its joint torques)", choices=tuple(sorted(ROBOTS)))
     backend: str = setting("auto", "the physics engine: native (MuJoCo in C on the CPU's cores), mjx (MuJoCo "
-                           "in JAX, for a GPU) or auto (native on a CPU, else mjx)", choices=BACKENDS)
+                           "in JAX, for a GPU), warp (MuJoCo Warp on a GPU, the pusher only; needs the [warp] extra) "
+                           "or auto (the one predicted fastest for this run's batch on this machine, from "
+                           "measured throughput; native on a machine without a GPU)", choices=BACKENDS)
     gpu_preset: bool = setting(True, "on a GPU with mjx, run the pusher in float32 with 4 line-search iterations "
                                "(8 otherwise), kept only while the box lands within 1 cm of where float64 MuJoCo "
                                "in C puts it",
@@ -157,6 +162,14 @@ class PushConfig:
         if self.backend == "native" and self.robot == "pusher" and pcfg.precision != "float64":
             config.refuse("physics.precision", pcfg.precision, "float64 on the native backend (MuJoCo C computes in "
                           "float64); float32 runs on --backend mjx")
+        if self.backend == "warp" and self.robot != "pusher":
+            config.refuse("backend", self.backend, f"'auto', 'mjx' or 'native' for robot {self.robot!r} (MuJoCo Warp "
+                          "runs the pusher)")
+        if self.backend == "warp" and self.physics.get("precision", "float32") != "float32":
+            config.refuse("physics.precision", self.physics["precision"], "'float32' on backend 'warp' (MuJoCo Warp "
+                          "computes in float32)")
+        if self.backend == "warp" and self.physics.get("controller", "actuators") != "actuators":
+            config.refuse("physics.controller", self.physics["controller"], "'actuators' on backend 'warp'")
         return self
 
     def hyper(self, dtype=None):
@@ -181,7 +194,7 @@ class PushConfig:
         for name, v in physics.items():  # names: the env's own checks compare them with a dict's keys
             if isinstance(fields[name].default, str) and not isinstance(v, str):
                 config.refuse(f"physics.{name}", v, f"a string, e.g. {fields[name].default!r}")
-        if self.robot == "arm" and "controller" not in physics and resolve_backend(self.backend) == "native":
+        if self.robot == "arm" and "controller" not in physics and self.backend == "native":
             physics.setdefault("controller", "actuators")  # the only arm controller native runs
         try:
             return cls(**physics).validate()
@@ -205,16 +218,29 @@ class PushConfig:
     def n_tells(self) -> int:
         return self.total_rollouts // (self.n_rollouts - self.n_reuse)
 
-    def resolved(self) -> "PushConfig":
-        """This config as it runs: backend "auto" replaced, the GPU preset merged into physics where it applies."""
-        cfg = dataclasses.replace(self, backend=resolve_backend(self.backend))
+    def batch(self, n_learners: int | None = None) -> int:
+        """Rollouts stepped together in one update: learners x (K - sigma new + 1 noise-free)."""
+        n = len(self.learner_labels()) if n_learners is None else n_learners
+        return n * (self.n_rollouts - self.n_reuse + 1)
+
+    def backend_choice(self, n_learners: int | None = None, exclude: tuple = ()):
+        """The engine "auto" takes for this run's batch on this machine (`saphari_jax.engine.choice`)."""
+        return choose_backend(self.robot, self.batch(n_learners), exclude)
+
+    def resolved(self, n_learners: int | None = None, exclude: tuple = ()) -> "PushConfig":
+        """This config as it runs: backend "auto" replaced (`backend_choice`; `exclude`: engines not to
+        take), the GPU preset merged into physics where it applies, float32 physics on warp."""
+        backend = self.backend_choice(n_learners, exclude).backend if self.backend == "auto" else self.backend
+        cfg = dataclasses.replace(self, backend=backend)
         if cfg.preset_applies():
             cfg = dataclasses.replace(cfg, physics={**GPU_PRESET, **cfg.physics})
+        if cfg.backend == "warp":
+            cfg = dataclasses.replace(cfg, physics={**cfg.physics, "precision": "float32"})
         return cfg
 
     def preset_applies(self) -> bool:
         """`GPU_PRESET` is merged: the pusher on MJX on a GPU, gpu_preset on, no preset key set in physics."""
-        return (self.gpu_preset and self.robot == "pusher" and resolve_backend(self.backend) == "mjx"
+        return (self.gpu_preset and self.robot == "pusher" and self.backend == "mjx"
                 and on_gpu() and not set(GPU_PRESET) & set(self.physics))
 
     def uses_preset(self) -> bool:
@@ -225,6 +251,11 @@ class PushConfig:
         """The resolved config with the preset taken out again (float64, the default solver)."""
         return dataclasses.replace(self, gpu_preset=False,
                                    physics={k: v for k, v in self.physics.items() if k not in GPU_PRESET})
+
+    def checks_physics(self) -> bool:
+        """A resolved config whose physics is checked against MuJoCo C float64 before learning: the GPU
+        preset on MJX, and MuJoCo Warp (float32) always."""
+        return self.backend == "warp" or (self.backend == "mjx" and self.uses_preset())
 
 
 # the fields a sweep may vary (declared with SWEEP): CPI2Hyper and PushingWeights values (arrays), noise_model
@@ -238,14 +269,33 @@ def on_gpu() -> bool:
     return jax.default_backend() == "gpu"
 
 
-def resolve_backend(backend: str) -> str:
-    """"auto" -> "native" (MuJoCo C across the CPU's threads) when JAX's default device is a CPU,
-    else "mjx" (GPU, TPU); other names unchanged."""
-    if backend != "auto":
-        return backend
-    import jax
+def resolve_backend(backend: str, batch: int = 1, robot: str = "pusher") -> str:
+    """"auto" -> the engine predicted fastest for `batch` rollouts an update (`choose_backend`);
+    other names unchanged."""
+    return choose_backend(robot, batch).backend if backend == "auto" else backend
 
-    return "native" if jax.default_backend() == "cpu" else "mjx"
+
+def warp_usable() -> bool:
+    """MuJoCo Warp is installed and sees a CUDA device."""
+    from saphari_jax.engine import warp
+
+    try:
+        return warp.warp_device().startswith("cuda")
+    except warp.WarpUnavailable:
+        return False
+
+
+def choose_backend(robot: str, batch: int, exclude: tuple = ()):
+    """`saphari_jax.engine.choice.choose` for this machine: on a GPU, native threads, MJX or MuJoCo Warp
+    (the pusher only) by predicted throughput at `batch`; on a CPU, native."""
+    from saphari_jax.engine import choice
+
+    gpu = on_gpu() and "mjx" not in exclude
+    warp_ok = gpu and robot == "pusher" and "warp" not in exclude and warp_usable()
+    c = choice.choose(batch, gpu, warp_ok)
+    if c.backend == "mjx" and "mjx" in exclude:
+        return choice.Choice("native", c.reason)
+    return c
 
 
 def add_config_flags(p: argparse.ArgumentParser, axes: bool = False) -> None:
@@ -402,7 +452,7 @@ def build(cfg: PushConfig, with_ablation: bool = False):
 
 
 def physics_check(cfg: PushConfig, theta=None, res=None, n_seeds: int = 4) -> dict:
-    """The box after the noise-free initial policies in `cfg`'s MJX physics against MuJoCo C float64.
+    """The box after the noise-free initial policies in `cfg`'s physics (MJX or MuJoCo Warp) against MuJoCo C float64.
 
     The reference runs the same policies on the native backend with the default solver
     (`without_preset`). `theta`, `res`: the initial policies and their traced MJX rollouts
@@ -417,8 +467,11 @@ def physics_check(cfg: PushConfig, theta=None, res=None, n_seeds: int = 4) -> di
     if res is None:
         cfg = dataclasses.replace(cfg, seeds=cfg.seeds[:n_seeds])
         env, basis, cost, _, _, theta, w = build(cfg)
-        res = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
-                                                          trace=True)))(theta, w)[1]
+        if cfg.backend == "warp":
+            res = make_native_eval(cfg.physics_config(), basis, cost, engine="warp")(theta, w)[1]
+        else:
+            res = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
+                                                              trace=True)))(theta, w)[1]
     else:
         env, basis, cost, _, _, _, w = build(dataclasses.replace(cfg, seeds=cfg.seeds[:1]))
         w = make_weights(cfg, basis.h.dtype)
@@ -429,13 +482,39 @@ def physics_check(cfg: PushConfig, theta=None, res=None, n_seeds: int = 4) -> di
     b = np.asarray(ref.trace.obs.x_obj[:, -1], np.float64)
     diff = float(np.max(np.linalg.norm(a - b, axis=-1)))
     return {"box_diff_max_m": diff, "tolerance_m": BOX_TOL, "pass": diff <= BOX_TOL,
-            "seeds": list(cfg.seeds), "physics": dict(cfg.physics)}
+            "seeds": list(cfg.seeds), "physics": dict(cfg.physics), "backend": cfg.backend}
 
 
 def preset_fallback_note(what: str, check: dict) -> str:
+    if check.get("backend") == "warp":
+        return (f"{what}: MuJoCo Warp (float32) leaves the box {100 * check['box_diff_max_m']:.2f} cm from MuJoCo C "
+                f"float64 after the initial policies (tolerance {100 * BOX_TOL:.0f} cm); running without it")
     return (f"{what}: the GPU preset ({GPU_PRESET}) leaves the box {100 * check['box_diff_max_m']:.2f} cm from "
             f"MuJoCo C float64 after the initial policies (tolerance {100 * BOX_TOL:.0f} cm); running float64 "
             "with the default solver instead")
+
+
+def fallback_config(cfg: PushConfig, n_learners: int | None = None) -> PushConfig:
+    """The config a run falls back to when its physics check fails: MJX without the GPU preset, or, for
+    MuJoCo Warp, the fastest of the other engines (float64)."""
+    if cfg.backend != "warp":
+        return cfg.without_preset()
+    physics = {k: v for k, v in cfg.physics.items() if k != "precision"}
+    base = dataclasses.replace(cfg, backend="auto", physics=physics)
+    return base.resolved(n_learners, exclude=("warp",)).validate()
+
+
+def fallback_from_warp(what: str, cfg: PushConfig, n_learners: int | None = None) -> PushConfig:
+    """Backend warp where MuJoCo Warp cannot run: one line, and the fastest of the other engines."""
+    from saphari_jax.engine import warp
+
+    try:
+        why = f"MuJoCo Warp sees no CUDA device (it runs on {warp.warp_device()})"
+    except warp.WarpUnavailable as e:
+        why = str(e)
+    new = fallback_config(cfg, n_learners)
+    print(f"{what}: backend warp: {why}; running on {new.backend} instead", file=sys.stderr)
+    return new
 
 
 @inputs.one_line_errors("push")
@@ -444,8 +523,9 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
-    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed,
-               overwrite=args.overwrite, video=not args.no_video)
+    with parallel.beating("push", enabled=args.no_progress):
+        return run(cfg, args.out, resume=args.resume, progress=not args.no_progress, per_seed=args.per_seed,
+                   overwrite=args.overwrite, video=not args.no_video)
 
 
 @inputs.releases_holds  # the folder prepare_folder holds is released when the run ends
@@ -458,7 +538,11 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     preset's physics check, where it runs and fails, reruns the config without the preset
     and records the failed check (`physics_check_failed`).
     """
+    if cfg.backend == "auto" and physics_check_failed is None:
+        print(f"push: backend auto -> {cfg.backend_choice().backend}: {cfg.backend_choice().reason}", file=sys.stderr)
     cfg = cfg.resolved().validate()
+    if cfg.backend == "warp" and not warp_usable():
+        cfg = fallback_from_warp("push", cfg)
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learner_labels()), n_tells=cfg.n_tells)
     if resume and resume_from is None:
@@ -480,30 +564,34 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     if cfg.robot == "arm" and cfg.backend == "mjx" and jax.default_backend() == "cpu":
         print("push: note: MJX runs the 7-DoF arm at about 36-190 physics steps/s on a CPU (README, 'The "
               "arm'), so this run may take hours; --backend native runs it in about a minute", file=sys.stderr)
+    parallel.phase(f"building the {cfg.backend} backend")
     env, basis, cost, learner, states, theta0, w = build(cfg, with_ablation=True)
     update = make_update(learner, env, basis, cost)
     native_update = None
     # rollouts = 0 on the learning curve: the initial policies, noise-free
     evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
                                                         trace=True)))
-    if cfg.backend == "native":  # learning and evaluation in MuJoCo C
+    if cfg.backend in ("native", "warp"):  # learning and evaluation in MuJoCo C, or in MuJoCo Warp
         from saphari_jax.engine.native import make_native_eval, make_native_update
 
-        native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True)
+        native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True,
+                                           engine=cfg.backend)
         evalf = make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
     labels = cfg.learner_labels()
     t_build = time.perf_counter() - t_start
 
     t0 = time.perf_counter()
+    parallel.phase("compiling and running the initial policies")
     c_init, res_init = evalf(theta0, w)
     jax.block_until_ready(c_init)
     t_eval_first = time.perf_counter() - t0
     check = physics_check_failed
-    if cfg.uses_preset() and cfg.backend == "mjx" and resume_from is None:
+    if cfg.checks_physics() and resume_from is None:
+        parallel.phase("checking the physics against MuJoCo C float64")
         check = physics_check(cfg, theta0, jax.device_get(res_init))
         if not check["pass"]:
             print(preset_fallback_note("push", check), file=sys.stderr)
-            return run(cfg.without_preset(), out, resume, progress, per_seed, overwrite, physics_check_failed=check,
+            return run(fallback_config(cfg), out, resume, progress, per_seed, overwrite, physics_check_failed=check,
                        video=video)
 
     states, rows, timing = parallel.run_learners(update, states, w, [lb["seed"] for lb in labels], labels,
@@ -513,10 +601,12 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     # a Ctrl-C now is taken once every output is written (raised inside XLA it would be lost)
     with parallel.sigint_deferred():
         t0 = time.perf_counter()
+        parallel.phase("evaluating the final policies")
         c_final, res_final = evalf(states.theta, w)
         jax.block_until_ready(c_final)
         t_eval = time.perf_counter() - t0
         t0 = time.perf_counter()
+        parallel.phase("rendering push.mp4" if video else "writing the outputs")
         if video:  # MuJoCo C replays the noise-free policies; a machine without OpenGL gets one line, no video
             from experiments import render
 

@@ -300,10 +300,13 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
                           "n_settings": len(cfg.setting_list())}, indent=1))
         return 0
-    return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
-               plots=not args.no_plots, cpu_devices=args.cpu_devices,
-               distributed=args.distributed, coordinator=args.coordinator,
-               num_processes=args.num_processes, process_id=args.process_id, overwrite=args.overwrite)
+    from saphari_jax.engine import parallel
+
+    with parallel.beating("sweep", enabled=args.no_progress):
+        return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
+                   plots=not args.no_plots, cpu_devices=args.cpu_devices,
+                   distributed=args.distributed, coordinator=args.coordinator,
+                   num_processes=args.num_processes, process_id=args.process_id, overwrite=args.overwrite)
 
 
 def check_device_flags(cpu_devices=None, distributed=False, coordinator=None, num_processes=None, process_id=None):
@@ -361,10 +364,10 @@ def build_groups(cfg: SweepConfig):
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
         w = jax.tree.map(stack, *(push.make_weights(c, dt) for c in learner_cfgs))
         batched = None
-        if pc.backend == "native":  # all S_g learners in one mujoco.rollout call per update
+        if pc.backend in ("native", "warp"):  # all S_g learners in one mujoco.rollout call (or Warp batch)
             from saphari_jax.engine.native import make_native_update
 
-            batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True)
+            batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True, engine=pc.backend)
         groups.append(parallel.Group(make_update(learner, env, basis, cost), states, w,
                                      [lab["seed"] for lab in labs], labs, batched_update=batched))
     return groups, pc
@@ -381,19 +384,31 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     """
     cfg.validate()
     check_device_flags(cpu_devices, distributed, coordinator, num_processes, process_id)
+    n_learners = len(cfg.learners())
     if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
         sharded = distributed or (cpu_devices or 1) > 1
-        cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": "mjx" if sharded else push.resolve_backend("auto")})
-    if cfg.base.get("backend") == "native" and (distributed or (cpu_devices or 1) > 1):
-        raise ValueError("sweep: base.backend 'native' runs on this host's CPU threads; it cannot be "
-                         "sharded over devices or processes (drop --cpu-devices / --distributed, or use mjx)")
+        if sharded:
+            backend = "mjx"
+        else:
+            choice = cfg.push_config().backend_choice(n_learners)
+            backend = choice.backend
+            if physics_check_failed is None:
+                print(f"sweep: backend auto -> {backend}: {choice.reason}", file=sys.stderr)
+        cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": backend})
+    if cfg.base.get("backend") in ("native", "warp") and (distributed or (cpu_devices or 1) > 1):
+        raise ValueError(f"sweep: base.backend {cfg.base['backend']!r} runs outside JAX (MuJoCo C on CPU threads, or "
+                         "MuJoCo Warp on one GPU); it cannot be sharded over devices or processes (drop "
+                         "--cpu-devices / --distributed, or use mjx)")
+    if cfg.base.get("backend") == "warp" and not push.warp_usable():
+        new = push.fallback_from_warp("sweep", cfg.push_config(), n_learners)
+        cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": new.backend, "physics": new.physics})
     from saphari_jax.engine import parallel
 
     # devices start after the folder checks, except where a multi-process run must start them
     # to know its devices; fake CPU devices (--cpu-devices) never take the GPU preset
     mesh = init_devices(cpu_devices, distributed, coordinator, num_processes, process_id) if distributed else None
     if not cpu_devices:
-        resolved = cfg.push_config().resolved()  # the GPU preset, where it applies
+        resolved = cfg.push_config().resolved(n_learners)  # the GPU preset, where it applies
         if resolved.physics != cfg.push_config().physics:
             cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": resolved.physics})
     hcfg = cfg.hash_dict()
@@ -424,21 +439,23 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     import jax
 
     check = physics_check_failed  # the GPU preset's failed check, where this run is its fallback
-    if cfg.push_config().uses_preset() and cfg.push_config().backend == "mjx" and resume_from is None:
+    if cfg.push_config().checks_physics() and resume_from is None:
         check = push.physics_check(cfg.push_config())
         if not check["pass"]:
             print(push.preset_fallback_note("sweep", check), file=sys.stderr)
-            base = cfg.push_config().without_preset().to_dict()
-            cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": base["physics"], "gpu_preset": False})
+            base = push.fallback_config(cfg.push_config(), n_learners).to_dict()
+            cfg = dataclasses.replace(cfg, base={**cfg.base, "physics": base["physics"], "backend": base["backend"],
+                                                 "gpu_preset": base["gpu_preset"]})
             return run(cfg, out, False, progress, plots, cpu_devices, distributed, coordinator, num_processes,
                        process_id, overwrite, physics_check_failed=check)
 
     writer = jax.process_index() == 0
     if writer:
         os.makedirs(out, exist_ok=True)
+    parallel.phase(f"building the learners ({cfg.base.get('backend')} backend)")
     groups, pc = build_groups(cfg)
     t_build = time.perf_counter() - t_start
-    native = pc.backend == "native"  # host-side updates: plain arrays, no device sharding
+    native = pc.backend in ("native", "warp")  # host-side updates: plain arrays, no device sharding
     _, rows, timing = parallel.run_groups(groups, pc.n_tells, os.path.join(out, inputs.CKPT),
                                           inputs.run_meta(hcfg, pc.n_tells), resume_from, progress,
                                           mesh=None if native else mesh, final_eval=True)
@@ -448,6 +465,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                "n_processes": jax.process_count(),
                "device_kind": jax.devices()[0].device_kind}
     if writer:
+        parallel.phase("writing the outputs")
         summary = write_outputs(out, cfg, rows, timing, devices, plots, physics_check=check)
         print_summary(summary, out)
     return 0

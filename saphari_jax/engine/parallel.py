@@ -39,6 +39,53 @@ AXIS = "learners"  # mesh axis name of the learner axis
 FIXED = (".hyper.", ".p_scale")  # parts of the tree paths of state leaves that learning never changes
 
 
+HEARTBEAT_S = 20.0  # s between the lines a run prints with its progress bar off (at most 30 s apart)
+
+
+class _Heartbeat:
+    """A run's current phase, printed on stderr every HEARTBEAT_S seconds while `beating` is on."""
+
+    def __init__(self):
+        self.what, self.text, self.t0, self.stop = "", "starting", 0.0, None
+
+    def line(self) -> str:
+        return f"{self.what}: {self.text}, {time.perf_counter() - self.t0:.0f} s elapsed"
+
+
+_HEART = _Heartbeat()
+
+
+def phase(text: str) -> None:
+    """Names what a run is doing now (shown by `beating`'s lines; a no-op without it)."""
+    _HEART.text = text
+
+
+@contextlib.contextmanager
+def beating(what: str, enabled: bool = True, period: float = HEARTBEAT_S):
+    """Inside the block, prints `what: <phase>, <t> s elapsed` on stderr every `period` s (a long run
+    with its progress bar off is never silent)."""
+    if not enabled:
+        yield
+        return
+    import sys
+
+    stop = threading.Event()
+    _HEART.what, _HEART.text, _HEART.t0, _HEART.stop = what, "starting", time.perf_counter(), stop
+
+    def loop():
+        while not stop.wait(period):
+            print(_HEART.line(), file=sys.stderr, flush=True)
+
+    t = threading.Thread(target=loop, daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join()
+        _HEART.stop = None
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C during `run_groups`: `done` of `total` updates are in the checkpoint (0: none written)."""
 
@@ -292,6 +339,11 @@ def run_groups(
                 raise KeyboardInterrupt
             new_rows, t_upd = [], 0.0
             for gi, step in enumerate(steps):
+                if timing["first_call_s"][gi] is None:
+                    phase(f"compiling and running update {n + 1} of {n_tells}"
+                          + (f" (learner group {gi + 1} of {len(steps)})" if len(steps) > 1 else ""))
+                else:
+                    phase(f"update {n + 1} of {n_tells}")
                 t0 = time.perf_counter()
                 states[gi], info = step(states[gi], cparams[gi], keys_at(bases[gi], n))
                 jax.block_until_ready(info.eval_cost)
@@ -328,6 +380,7 @@ def run_groups(
         bar.close()
 
         if final_eval:
+            phase("evaluating the final policies")
             for gi, step in enumerate(steps):
                 st = put(_pad(host_states[gi], pads[gi]))
                 _, info = step(st, cparams[gi], keys_at(bases[gi], n_tells))

@@ -22,6 +22,7 @@ class PushingConfig(scenes.SceneFields):
 
     # the native backend's simulator of this task, "module:class" (`saphari_jax.engine.native.make_simulator`)
     native_simulator: ClassVar[str] = "saphari_jax.envs.pushing_native:NativePushing"
+    warp_simulator: ClassVar[str] = "saphari_jax.envs.pushing_warp:WarpPushing"  # MuJoCo Warp (GPU)
     pusher_mass: float = setting(1.0, "apparent end-effector mass", unit="kg", lo=0, hi=50, lo_open=True,
                                  flag=False)
     box_joint: str = setting("free", "the pusher's box: free (a box that can slide, turn and tip on the table) or "

@@ -115,23 +115,30 @@ def _dtype():
     return jax.dtypes.canonicalize_dtype(jnp.float64)
 
 
-def make_simulator(config, nthread: Optional[int] = None):
-    """The simulator of a task config, named by the config class: `native_simulator = "module:class"`.
+ENGINES = ("native", "warp")  # who steps the schedules: MuJoCo C on CPU threads, or MuJoCo Warp
+
+
+def make_simulator(config, nthread: Optional[int] = None, engine: str = "native"):
+    """The simulator of a task config, named by the config class: `native_simulator` (MuJoCo C)
+    or `warp_simulator` (MuJoCo Warp), each "module:class".
 
     The class is built as `cls(config, nthread)` and has `controls`, `simulate`,
     `observations`, `obs_type`, `x0`, `nthread` and `n_steps`
-    (`saphari_jax.envs.pushing_native.NativePushing`, `saphari_jax.envs.arm.native.NativeArm`).
+    (`saphari_jax.envs.pushing_native.NativePushing`, `saphari_jax.envs.arm.native.NativeArm`,
+    `saphari_jax.envs.pushing_warp.WarpPushing`). A simulator with `on_device = True` takes
+    and returns JAX arrays (the schedules never leave the device).
 
     Raises:
       NativeBackendError: a setting the task's simulator cannot run (the arm's "projected" controller).
-      TypeError: a config without a native simulator.
+      TypeError: a config without a simulator for `engine`.
     """
     import importlib
 
-    name = getattr(type(config), "native_simulator", None)
+    if engine not in ENGINES:
+        raise ValueError(f"make_simulator: engine = {engine!r}; allowed: {' or '.join(map(repr, ENGINES))}")
+    name = getattr(type(config), f"{engine}_simulator", None)
     if not isinstance(name, str) or ":" not in name:
-        raise TypeError(f"native backend: {type(config).__name__} names no native simulator "
-                        "(PushingConfig and ArmConfig do)")
+        raise TypeError(f"{engine} backend: {type(config).__name__} names no {engine} simulator")
     module, cls = name.split(":")
     return getattr(importlib.import_module(module), cls)(config, nthread)
 
@@ -143,14 +150,17 @@ def _n_steps_check(name: str, config, basis: Basis) -> None:
 
 def _observe(sim, sched: Schedule, lead: tuple, dtype) -> dict:
     """Simulates the schedules (leading axes `lead`) and returns the observations, reshaped back."""
-    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
+    if getattr(sim, "on_device", False):
+        flat = lambda a: jnp.reshape(a, (-1,) + a.shape[len(lead):])  # noqa: E731
+    else:
+        flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[len(lead):])  # noqa: E731
     states, sens = sim.simulate(flat(sched.ctrl))
     obs = sim.observations(states, sens, jax.tree.map(flat, sched))
     return {k: jnp.asarray(v.reshape(lead + v.shape[1:]), dtype) for k, v in obs.items()}
 
 
 def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Policy] = None,
-                           trace: bool = False, nthread: Optional[int] = None
+                           trace: bool = False, nthread: Optional[int] = None, engine: str = "native"
                            ) -> Callable[[Any, Any, jax.Array], RolloutResult]:
     """Native counterpart of `batched_rollout(make_env(config), cdmp_policy(basis), cost)`.
 
@@ -163,6 +173,7 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
         (x_d, K, kappa_v) (checked every call; else `NativeBackendError`).
       trace: also return per-step traces.
       nthread: worker threads of `mujoco.rollout` (default: all cores).
+      engine: "native" (MuJoCo C) or "warp" (MuJoCo Warp, `make_simulator`).
 
     Returns:
       A host-side (not jittable) `f(policy_params, cost_params, keys) -> RolloutResult`
@@ -170,7 +181,7 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
       leading K axis, `cost_params` is shared.
     """
     _n_steps_check("native_batched_rollout", config, basis)
-    sim = make_simulator(config, nthread)
+    sim = make_simulator(config, nthread, engine)
     check = policy is not None
     policy = policy if policy is not None else cdmp_policy(basis)
     dtype = _dtype()
@@ -188,7 +199,8 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
     return f
 
 
-def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None, sim=None) -> Callable:
+def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None, sim=None,
+                     engine: str = "native") -> Callable:
     """Native counterpart of `jit(vmap(lambda th, cp: learn.policy_cost(env, basis, cost, th, cp, key0, trace=True)))`.
 
     Returns a host-side `evaluate(theta, cost_params) -> (total cost (S,), RolloutResult)`
@@ -196,7 +208,7 @@ def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = 
     simulator of the same config (e.g. `make_native_update(...).sim`) instead of building one.
     """
     _n_steps_check("make_native_eval", config, basis)
-    sim = sim if sim is not None else make_simulator(config, nthread)
+    sim = sim if sim is not None else make_simulator(config, nthread, engine)
     dtype = _dtype()
     sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
     result_one = _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
@@ -222,7 +234,7 @@ def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = 
 
 
 def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate: bool = True,
-                       batched: bool = False, nthread: Optional[int] = None) -> Callable:
+                       batched: bool = False, nthread: Optional[int] = None, engine: str = "native") -> Callable:
     """Native counterpart of `learn.make_update(learner, make_env(config), basis, cost, evaluate)`.
 
     `config`: a `PushingConfig` or an `ArmConfig` with controller "actuators". Returns a
@@ -230,10 +242,10 @@ def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate
     shapes and results as the MJX update (up to physics rounding). With `batched=True`,
     `state`, `cost_params` and `key` carry a leading S axis (S learners, as
     `jax.vmap(make_update(...))` takes them) and all S (K - sigma + evaluate) rollouts run in
-    one `mujoco.rollout` call across the threads.
+    one `mujoco.rollout` call across the threads (`engine` "warp": one MuJoCo Warp batch).
     """
     _n_steps_check("make_native_update", config, basis)
-    sim = make_simulator(config, nthread)
+    sim = make_simulator(config, nthread, engine)
     dtype = _dtype()
     sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
     score_one = _score_fn(cost, config.dt, config.bound, False, sim.obs_type)
