@@ -73,8 +73,11 @@ def timed(f, reps: int = 1):
     return (time.perf_counter() - t0) / reps
 
 
-def bench_sim(engine: str, robot: str, physics: dict, batches, reps: int = 1) -> list[dict]:
-    """Rows {engine, robot, batch, env_steps_per_s, first_call_s} for a native or Warp simulator."""
+def bench_sim(engine: str, robot: str, physics: dict, batches, reps: int = 1, buffers=None) -> list[dict]:
+    """Rows {engine, robot, batch, env_steps_per_s, first_call_s} for a native or Warp simulator.
+
+    `buffers`: (nconmax, njmax) per world in place of the task's own (Warp only; the row's engine
+    is then "warp (nconmax/njmax)")."""
     import jax
 
     from saphari_jax.engine.native import make_simulator
@@ -83,6 +86,10 @@ def bench_sim(engine: str, robot: str, physics: dict, batches, reps: int = 1) ->
     cfg, _, basis, _, theta_all, _ = schedules(physics, max(batches), robot=robot)
     pcfg = cfg.physics_config()
     sim = _ArmInWarp(pcfg) if (engine, robot) == ("warp", "arm") else make_simulator(pcfg, None, engine)
+    label = engine
+    if buffers:
+        sim.stepper.nconmax, sim.stepper.njmax = buffers
+        label = f"warp ({buffers[0]}/{buffers[1]})"
     ctrl_all = controls_of(sim, basis, theta_all)
     for b in batches:
         ctrl = ctrl_all[:b] if engine == "warp" else np.asarray(ctrl_all[:b])
@@ -96,7 +103,8 @@ def bench_sim(engine: str, robot: str, physics: dict, batches, reps: int = 1) ->
         first = timed(once)
         dt = timed(once, reps)
         steps = b * sim.n_steps * pcfg.n_substeps
-        rows.append({"engine": engine, "robot": robot, "batch": b, "env_steps_per_s": steps / dt,
+        rows.append({"engine": label, "robot": robot, "batch": b, "nconmax": getattr(getattr(sim, "stepper", None), "nconmax", None),
+                     "njmax": getattr(getattr(sim, "stepper", None), "njmax", None), "env_steps_per_s": steps / dt,
                      "first_call_s": first, "call_s": dt, "threads": getattr(sim, "nthread", None)})
         print(_row_text(rows[-1]), flush=True)
     return rows
@@ -231,6 +239,8 @@ def main(argv=None) -> int:
     p.add_argument("--arm-batches", type=int, nargs="*", default=[512, 8192])
     p.add_argument("--parts", nargs="+", choices=("native", "warp", "mjx", "arm"), default=["native", "warp", "mjx", "arm"],
                    help="engines to time (arm: the arm's native model, natively and in MuJoCo Warp)")
+    p.add_argument("--buffer-batches", type=int, nargs="*", default=[],
+                   help="also time Warp with MuJoCo Warp's default contact buffers (48 contacts, 64 rows a world) here")
     p.add_argument("--merge", action="store_true", help="keep the rows of an earlier engines.json in --out")
     p.add_argument("--fit", action="store_true", help="write the fitted model to saphari_jax/engine/throughput.json")
     p.add_argument("--accuracy", action="store_true")
@@ -248,6 +258,8 @@ def main(argv=None) -> int:
         rows += bench_sim("native", "pusher", phys, a.native_batches)
     if "warp" in a.parts and a.warp_batches:
         rows += bench_sim("warp", "pusher", {**phys, "precision": "float32"}, a.warp_batches)
+    if "warp" in a.parts and a.buffer_batches:
+        rows += bench_sim("warp", "pusher", {**phys, "precision": "float32"}, a.buffer_batches, buffers=(48, 64))
     if "mjx" in a.parts and a.mjx_batches:
         from experiments.push import GPU_PRESET
 

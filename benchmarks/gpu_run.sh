@@ -19,7 +19,7 @@ for part in "$@"; do
   case $part in
     native) bench --parts native arm --arm-batches 16 512 ;;
     mjx)    bench --parts mjx --mjx-batches 512 8192 ;;
-    warp)   bench --parts warp arm --native-batches --arm-batches 512 8192 32768 --accuracy --fit
+    warp)   bench --parts warp arm --native-batches --arm-batches 512 8192 32768 --buffer-batches 32768 131072 --accuracy --fit
             cp saphari_jax/engine/throughput.json "$out/" ;;
     sweep)
       SECONDS=0
