@@ -126,6 +126,47 @@ class _ArmInWarp:
         return self.stepper.records(self.stepper.run(ctrl)), None
 
 
+def bench_warp_raw(physics: dict, batches) -> list[dict]:
+    """Rows for bare `mujoco_warp.step` on the same model and batch: n_sub steps a CUDA graph, no controls
+    copied and nothing recorded (the reference of the engine's full step)."""
+    from saphari_jax.engine.native import make_simulator
+
+    rows = []
+    cfg, _, basis, _, theta_all, _ = schedules(physics, max(batches))
+    pcfg = cfg.physics_config()
+    sim = make_simulator(pcfg, None, "warp")
+    st, wp, mjw = sim.stepper, sim.stepper.wp, sim.stepper.mjw
+    ctrl_all = controls_of(sim, basis, theta_all)
+    for b in batches:
+        st.run(ctrl_all[:b])  # the batch's data, kernels compiled
+        w = st._world(b, sim.n_steps)
+        d = w["d"]
+        with wp.ScopedDevice(st.device):
+            wp.copy(d.ctrl, wp.from_jax(ctrl_all[:b, sim.n_steps // 2]) if st.device != "cpu" else
+                    wp.array(np.asarray(ctrl_all[:b, sim.n_steps // 2]), dtype=wp.float32))
+            mjw.reset_data(st.m, d)
+
+            def steps():
+                for _ in range(pcfg.n_substeps):
+                    mjw.step(st.m, d)
+            graph = None
+            if wp.get_device(st.device).is_cuda:
+                with wp.ScopedCapture() as cap:
+                    steps()
+                graph = cap.graph
+
+            def once():
+                for _ in range(sim.n_steps):
+                    wp.capture_launch(graph) if graph is not None else steps()
+                wp.synchronize_device()
+            dt = timed(once)
+        rows.append({"engine": "warp raw", "robot": "pusher", "batch": b,
+                     "env_steps_per_s": b * sim.n_steps * pcfg.n_substeps / dt, "first_call_s": 0.0, "call_s": dt,
+                     "threads": None})
+        print(_row_text(rows[-1]), flush=True)
+    return rows
+
+
 def _sched_stub(b, n, ctrl):
     """The schedule fields `observations` reads (x_d, k, kappa_v): a hold at zero (only timed here)."""
     from saphari_jax.engine.native import Schedule
@@ -241,9 +282,12 @@ def main(argv=None) -> int:
                    help="engines to time (arm: the arm's native model, natively and in MuJoCo Warp)")
     p.add_argument("--buffer-batches", type=int, nargs="*", default=[],
                    help="also time Warp with MuJoCo Warp's default contact buffers (48 contacts, 64 rows a world) here")
+    p.add_argument("--raw-batches", type=int, nargs="*", default=[],
+                   help="also time bare mujoco_warp.step at these batches (the full step's reference)")
     p.add_argument("--merge", action="store_true", help="keep the rows of an earlier engines.json in --out")
     p.add_argument("--fit", action="store_true", help="write the fitted model to saphari_jax/engine/throughput.json")
     p.add_argument("--accuracy", action="store_true")
+    p.add_argument("--fit-only", action="store_true", help="refit the model from --out's engines.json, time nothing")
     a = p.parse_args(argv)
 
     import jax
@@ -252,12 +296,22 @@ def main(argv=None) -> int:
 
     phys = {"duration": a.duration}
     out = Path(a.out)
+    if a.fit_only:
+        res = json.loads((out / "engines.json").read_text())
+        res["model"] = fit(res["rows"], res["device"])
+        PACKAGE_MODEL.write_text(json.dumps(res["model"], indent=1) + "\n")
+        (out / "engines.json").write_text(json.dumps(res, indent=1) + "\n")
+        write_md(out / "engines.md", res)
+        print(json.dumps(res["model"]))
+        return 0
     old = json.loads((out / "engines.json").read_text()) if a.merge and (out / "engines.json").exists() else {}
     rows = list(old.get("rows", []))
     if "native" in a.parts and a.native_batches:
         rows += bench_sim("native", "pusher", phys, a.native_batches)
     if "warp" in a.parts and a.warp_batches:
         rows += bench_sim("warp", "pusher", {**phys, "precision": "float32"}, a.warp_batches)
+    if "warp" in a.parts and a.raw_batches:
+        rows += bench_warp_raw({**phys, "precision": "float32"}, a.raw_batches)
     if "warp" in a.parts and a.buffer_batches:
         rows += bench_sim("warp", "pusher", {**phys, "precision": "float32"}, a.buffer_batches, buffers=(48, 64))
     if "mjx" in a.parts and a.mjx_batches:

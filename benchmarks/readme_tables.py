@@ -238,7 +238,49 @@ def gpu_preset() -> str:
                 f"check ({1e3 * d['rows'][0]['tolerance_m']:.0f} mm)"], rows) + f"\n\n(measured on {d['machine']})"
 
 
-TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
+def _gpu(name: str):
+    return _load(RES / "gpu" / name)
+
+
+def gpu_engines() -> str:
+    """Engine throughput on one GPU host, side by side (`benchmarks/results/gpu/engines.json`)."""
+    res = _gpu("engines.json")
+    if res is None:
+        return "(no GPU measurements: `bash benchmarks/gpu_run.sh OUT native mjx warp`)"
+    by = collections.defaultdict(dict)
+    for r in res["rows"]:
+        by[(r["robot"], r["engine"])][r["batch"]] = r["env_steps_per_s"]
+    batches = sorted({r["batch"] for r in res["rows"]})
+    rows = [[robot, engine] + [f"{v[b] / 1e6:.2f} M" if b in v else "" for b in batches]
+            for (robot, engine), v in sorted(by.items())]
+    text = _md(["robot", "engine"] + [f"batch {b}" for b in batches], rows)
+    a = res.get("accuracy")
+    if a:
+        text += (f"\n\nThe box after 10 s of the four initial policies, MuJoCo Warp float32 against MuJoCo C float64: "
+                 f"at most {1e3 * max(a['box_diff_m']):.2f} mm and {max(a['box_angle_diff_deg']):.3f} deg apart "
+                 f"(it travelled {min(a['box_travel_m']):.2f} m).")
+    return text + f"\n\n(measured {res['date'][:10]} on {res['device']}; native: MuJoCo C over all the host's threads)"
+
+
+def gpu_runs() -> str:
+    """Whole CLI runs on one GPU host (`benchmarks/results/gpu/*/wall_s.txt`, metrics/summary, logs)."""
+    rows = []
+    for name, what in (("push_default", "`saphari-jax push` (the default)"),
+                       ("sweep1024", "1024-learner sweep, 150 rollouts")):
+        d = RES / "gpu" / name
+        if not (d / "wall_s.txt").exists():
+            continue
+        log = (d / "log.txt").read_text().splitlines() if (d / "log.txt").exists() else []
+        choice = next((ln.split(": ", 1)[1] for ln in log if " backend auto -> " in ln), "")
+        rows.append([what, (d / "wall_s.txt").read_text().strip(), choice])
+    if not rows:
+        return "(no GPU runs: `bash benchmarks/gpu_run.sh OUT sweep push`)"
+    eng = _gpu("engines.json") or {}
+    return _md(["run", "wall s (whole CLI)", "what --backend auto chose, and why"], rows) + \
+        f"\n\n(on {eng.get('device', 'the same GPU host')})"
+
+
+TABLES = {f.__name__: f for f in (gpu_engines, gpu_runs, gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
                                   warm_start, stiffness_probe, stiffness_scaled, stiffness_randomised)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 

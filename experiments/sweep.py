@@ -440,6 +440,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
 
     check = physics_check_failed  # the GPU preset's failed check, where this run is its fallback
     if cfg.push_config().checks_physics() and resume_from is None:
+        parallel.phase("checking the physics against MuJoCo C float64")
         check = push.physics_check(cfg.push_config())
         if not check["pass"]:
             print(push.preset_fallback_note("sweep", check), file=sys.stderr)

@@ -53,6 +53,25 @@ def synthetic_demos(
       TypeError, ValueError: a wrong argument (shapes and dtypes always; values where concrete).
     """
     _check_demo_args(key, t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std, tremor_std)
+    if all(isinstance(v, (jax.Array, np.ndarray)) and not isinstance(v, jax.core.Tracer) for v in (t, x_start, x_goal)):
+        # concrete inputs: one compiled program per distinct setting, not one per call (many random seeds)
+        k = (np.asarray(t).tobytes(), np.asarray(t).dtype.str, t.shape, np.asarray(x_start).tobytes(),
+             np.asarray(x_start).dtype.str, np.asarray(x_goal).tobytes(), np.asarray(x_goal).dtype.str,
+             x_start.shape, n_demos, t_start, t_move, timing_jitter, lateral_std, tremor_std)
+        if k not in _DEMO_PROGRAMS:
+            if len(_DEMO_PROGRAMS) > 16:
+                _DEMO_PROGRAMS.clear()
+            _DEMO_PROGRAMS[k] = _demo_program(t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter,
+                                              lateral_std, tremor_std)
+        return _DEMO_PROGRAMS[k](key)
+    return _demo_program(t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std, tremor_std)(key)
+
+
+_DEMO_PROGRAMS: dict = {}  # setting -> jitted key -> demonstrations
+
+
+def _demo_program(t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std, tremor_std):
+    """The jitted key -> (D, N, m) demonstrations of one setting (`synthetic_demos`)."""
     x_start = jnp.asarray(x_start)
     x_goal = jnp.asarray(x_goal)
     m = x_start.shape[0]
@@ -75,7 +94,7 @@ def synthetic_demos(
         del k4
         return path + lateral + bell[:, None] * tremor
 
-    return jax.jit(jax.vmap(one))(jax.random.split(key, n_demos))  # jit: eager dispatch is slow
+    return jax.jit(lambda key: jax.vmap(one)(jax.random.split(key, n_demos)))  # jit: eager dispatch is slow
 
 
 def _check_demo_args(key, t, x_start, x_goal, n_demos, t_start, t_move, timing_jitter, lateral_std,

@@ -110,6 +110,27 @@ def ask_batch(learner: CPI2, state: CPI2State, key: jax.Array, evaluate: bool):
     return params, state, batch, jax.random.split(k_roll, learner.n_new + int(evaluate))
 
 
+# most per-step rows (rollouts x steps) scored in one batched call on a GPU: the stiffness eigenvalues of
+# eq. (22) are one batched cuSOLVER call there, which refuses a batch of millions of 3x3 matrices
+CHUNK_ROWS = 1 << 18
+
+
+def _chunked(f: Callable, max_rows: int) -> Callable:
+    """`jax.vmap(f)` over the learner axis; on a GPU in chunks of learners whose rollouts x steps stay
+    within `max_rows` (`jax.lax.map` with a batch size: the same values, a bounded batch per call)."""
+    batched = jax.vmap(f)
+
+    def g(*args):
+        if jax.default_backend() == "cpu":
+            return batched(*args)
+        s = jax.tree.leaves(args)[0].shape[0]
+        rows = max(int(a.shape[1] * a.shape[2]) for a in jax.tree.leaves(args[3]) if a.ndim >= 3)  # obs (S, n, N, ...)
+        size = max(1, min(s, max_rows // max(rows, 1)))
+        return batched(*args) if size >= s else jax.lax.map(lambda a: f(*a), args, batch_size=size)
+
+    return g
+
+
 def make_host_update(learner: CPI2, prepare: Callable, simulate: Callable, score: Callable,
                      evaluate: bool = True, batched: bool = False) -> Callable:
     """`make_update`'s loop around physics stepped outside JAX: ask_batch -> simulate -> tell_batch.
@@ -136,7 +157,7 @@ def make_host_update(learner: CPI2, prepare: Callable, simulate: Callable, score
         return tell_batch(learner, state, params, score(cost_params, obs, prepared), evaluate)
 
     ask = jax.jit(jax.vmap(ask_one) if batched else ask_one)
-    tell = jax.jit(jax.vmap(tell_one) if batched else tell_one)
+    tell = jax.jit(_chunked(tell_one, CHUNK_ROWS) if batched else tell_one)
 
     def update(state: CPI2State, cost_params, key):
         params, state, prepared = ask(state, key)
