@@ -639,13 +639,21 @@ def _prepare(out, cfg, resume, overwrite, outputs, n_learners, n_tells, writer) 
     return path if os.path.exists(path) else None
 
 
+# the learned parameters a checkpoint may hold: stiffness eigenvalues up to 10x the largest initial
+# stiffness a config takes (`PushConfig.kappa_init`, 1e5 N/m; learning moves it by a few percent per
+# update), attractors within 100 m of the origin (every task's workspace lies within 2 m of it)
+MAX_STIFFNESS = 1e6  # N/m
+MAX_ATTRACTOR = 100.0  # m
+
+
 def verify_checkpoint(arrays: dict, meta: dict, n_learners: int | None = None, n_tells: int | None = None) -> None:
     """Raises ValueError unless a checkpoint's content is one a run of this module wrote.
 
     Learner states must be finite (the rollout buffer excepted: it keeps failed rollouts'
     infinite costs, marked invalid); `n_done` is an int in [1, n_tells] and `rows` holds
-    `n_done` rows per learner. Shapes and dtypes are checked against the learners' states
-    when the run loads it (`checkpoint.load`).
+    `n_done` rows per learner; the learned parameters pass `check_learned` and every
+    learner's update and rollout counts are those of `n_done` updates. Shapes and dtypes
+    are checked against the learners' states when the run loads it (`checkpoint.load`).
     """
     for k, a in arrays.items():
         if np.issubdtype(a.dtype, np.floating) and ".buffer." not in k and not np.all(np.isfinite(a)):
@@ -659,6 +667,92 @@ def verify_checkpoint(arrays: dict, meta: dict, n_learners: int | None = None, n
     if n_learners is not None and len(rows) != n_done * n_learners:
         raise ValueError(f"{len(rows)} rows for {n_done} updates of {n_learners} learner(s); expected "
                          f"{n_done * n_learners}")
+    cfg = meta.get("config") if isinstance(meta.get("config"), dict) else {}
+    cfg = cfg.get("base", cfg) if isinstance(cfg.get("base", cfg), dict) else {}  # a sweep's task config
+    check_learned(arrays, n_basis=cfg.get("n_basis") if is_int(cfg.get("n_basis")) else None)
+    k_, sigma = cfg.get("n_rollouts"), cfg.get("n_reuse")
+    told = n_done * (k_ - sigma) if is_int(k_) and is_int(sigma) else None  # K - sigma new rollouts per update
+    for k, a in arrays.items():
+        if k.endswith(".n_updates") and a.size and not (np.all(a >= 0) and np.all(a <= n_done)):
+            raise ValueError(f"{k} = {short_repr(a.tolist())} is out of range; allowed: ints in [0, {n_done}] "
+                             f"after {n_done} update(s)")
+        if k.endswith(".n_rollouts") and told is not None and not np.all(a == told):
+            raise ValueError(f"{k} = {short_repr(a.tolist())}; allowed: {told} for every learner after {n_done} "
+                             "update(s)")
+
+
+def check_learned(arrays: dict, n_learners: int | None = None, n_basis: int | None = None) -> None:
+    """Raises ValueError unless the learned parameters of a checkpoint (`.theta.*` of each group of
+    learners) are CDMP parameters: theta_x (S, p, 3), theta_p (S, p, 3, 3) and kappa_v (S,) of a float
+    dtype, finite, attractors within `MAX_ATTRACTOR`, stiffness symmetric positive-semidefinite with
+    eigenvalues at most `MAX_STIFFNESS`, kappa_v >= 0."""
+    from saphari_jax import _checks
+
+    groups = sorted({k[:-len(".theta.theta_x")] for k in arrays if k.endswith(".theta.theta_x")})
+    if not groups:
+        raise ValueError("it holds no learned parameters (.theta.theta_x)")
+    for g in groups:
+        names = {n: f"{g}.theta.{n}" for n in ("theta_x", "theta_p", "kappa_v")}
+        missing = [k for k in names.values() if k not in arrays]
+        if missing:
+            raise ValueError(f"it holds no {missing[0]}")
+        tx, tp, kv = (arrays[names[n]] for n in ("theta_x", "theta_p", "kappa_v"))
+        for k, a in zip(names.values(), (tx, tp, kv)):
+            if not np.issubdtype(a.dtype, np.floating):
+                raise ValueError(f"{k} has dtype {a.dtype}; allowed: a float dtype")
+        s = tx.shape[0] if tx.ndim else 0
+        p = n_basis if n_basis is not None else (tx.shape[1] if tx.ndim == 3 else None)
+        want = {"theta_x": (s, p, 3), "theta_p": (s, p, 3, 3), "kappa_v": (s,)}
+        for n, a in zip(want, (tx, tp, kv)):
+            if a.shape != want[n] or (n_learners is not None and s != n_learners):
+                shape = tuple(n_learners if n_learners is not None and i == 0 else d for i, d in enumerate(want[n]))
+                raise ValueError(f"{names[n]} has shape {a.shape}; allowed: {shape} (learners, basis functions, "
+                                 "dimensions)")
+        for k, a in zip(names.values(), (tx, tp, kv)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{k} holds {int(np.sum(~np.isfinite(a)))} non-finite value(s)")
+        if np.max(np.abs(tx), initial=0.0) > MAX_ATTRACTOR:
+            raise ValueError(f"{names['theta_x']} holds an attractor {float(np.max(np.abs(tx))):.3g} m from the "
+                             f"origin; allowed: at most {MAX_ATTRACTOR:g} m")
+        if np.min(kv, initial=0.0) < 0:
+            raise ValueError(f"{names['kappa_v']} holds {float(np.min(kv)):.3g}; allowed: >= 0 N s/m")
+        _checks.psd(names["theta_p"], tp)
+        top = float(np.max(np.linalg.eigvalsh(0.5 * (tp + np.swapaxes(tp, -1, -2))), initial=0.0)) if tp.size else 0.0
+        if top > MAX_STIFFNESS:
+            raise ValueError(f"{names['theta_p']} holds a stiffness eigenvalue of {top:.3g} N/m; allowed: at most "
+                             f"{MAX_STIFFNESS:g} N/m")
+
+
+def checkpoint_record(out: str) -> dict:
+    """What a results file (metrics.json, summary.json) records of the checkpoint in `out` it was written
+    from: its digest and its config's hash (`check_record` compares them on every later load)."""
+    from saphari_jax.engine import checkpoint
+
+    meta = checkpoint.read(os.path.join(out, CKPT))[1]
+    return {"digest": meta.get(checkpoint.DIGEST), "config_hash": meta.get("config_hash")}
+
+
+def check_record(out: str, name: str, results: dict, meta: dict) -> None:
+    """Refuses (`InputError`) the checkpoint of folder `out` (its `meta`) unless it is the one the results
+    file `name` (its parsed object `results`) was written from: the same config, where the file records
+    one, and the digest `checkpoint_record` put there. The message names what differs."""
+    head = f"results folder {out!r}: {CKPT} does not belong to the run {name} records"
+    old, new = results.get("config"), meta.get("config")
+    if isinstance(old, dict) and isinstance(new, dict):
+        diff = config_diff(old, new)
+        if diff:
+            shown = lambda i: ", ".join(f"{d[0]}={short_repr(d[i], 40)}" for d in diff[:3])  # noqa: E731
+            more = f" (and {len(diff) - 3} more field(s))" if len(diff) > 3 else ""
+            raise InputError(f"{head}: {name} has {shown(1)}, the checkpoint {shown(2)}{more}", field="--out")
+    rec = results.get("checkpoint")
+    digest = meta.get("digest")
+    if not isinstance(rec, dict) or not isinstance(rec.get("digest"), str):
+        raise InputError(f"{head}: {name} records no checkpoint digest (it was not written by this version); "
+                         "pass --overwrite to run it again", field="--out")
+    if rec["digest"] != digest:
+        raise InputError(f"{head}: {name} records checkpoint digest {rec['digest'][:12]}..., the checkpoint has "
+                         f"{str(digest)[:12]}... (another run's checkpoint, or one written after {name})",
+                         field="--out")
 
 
 def updates_done(path: str) -> int:

@@ -524,13 +524,13 @@ def learned_params(results_dir: str, seed: int | None = None):
     if seed not in seeds:
         raise InputError(f"--seed {seed} is not a seed of this run; allowed: one of {seeds}")
     i = seeds.index(seed)
-    arrays, _ = checkpoint.read(ckpt)
+    arrays, meta = checkpoint.read(ckpt)  # its digest checked
+    inputs.check_record(results_dir, "metrics.json", metrics, meta)
     try:
-        tx, tp, kv = (arrays[f".theta.{k}"] for k in ("theta_x", "theta_p", "kappa_v"))
-    except KeyError:
-        raise InputError(f"{ckpt} holds no learner parameters (.theta.*); is it a push run's?") from None
-    if tx.shape[0] < len(seeds):
-        raise InputError(f"{ckpt} holds {tx.shape[0]} learners for {len(seeds)} seeds; it belongs to another run")
+        inputs.check_learned(arrays, n_learners=len(cfg.learner_labels()), n_basis=cfg.n_basis)
+    except ValueError as e:
+        raise InputError(f"{ckpt} is not this run's checkpoint: {e}") from None
+    tx, tp, kv = (arrays[f".theta.{k}"] for k in ("theta_x", "theta_p", "kappa_v"))
     learned = CDMPParams(tx[i], tp[i], kv[i])
     rollouts = int(arrays[".n_rollouts"][i]) if ".n_rollouts" in arrays else None
     theta0 = push.build(dataclasses.replace(cfg, seeds=(seed,)))[5]  # also sets the run's precision

@@ -15,6 +15,8 @@ import re
 
 import numpy as np
 
+from experiments import inputs
+
 # two-sided 95 % quantiles of Student's t, df = 1..30 (df > 30: the normal 1.96)
 _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
          2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
@@ -393,6 +395,7 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
         **({"physics_check": physics_check} if physics_check is not None else {}),
         "software": software(),
         "timing_s": timing,
+        "checkpoint": inputs.checkpoint_record(out),  # the checkpoint these results come from
     }
     metrics = strict_json(metrics)
     write_json(os.path.join(out, "metrics.json"), metrics)
@@ -434,8 +437,10 @@ PUSH_FILES = ("metrics.json", "claims.md", "updates.csv", "traces.csv", "learnin
 
 
 def finished_push(out: str, cfg: dict) -> dict | None:
-    """The metrics.json a finished push run of config `cfg` (a dict) left in `out`, or None: none there, another
-    config's, or one of the run's files missing (a run stopped while writing them: `--resume` writes them again)."""
+    """The metrics.json a finished push run of config `cfg` (a dict) left in `out`, or None: none there, or one
+    of the run's files missing (a run stopped while writing them: `--resume` writes them again). A metrics.json
+    not written from the checkpoint in `out` (`inputs.check_record`: another config or another digest) is
+    refused (`InputError`)."""
     files = PUSH_FILES + (("ext_torque.png",) if cfg.get("robot") == "arm" else ())
     if not all(os.path.isfile(os.path.join(out, f)) for f in files):
         return None
@@ -444,8 +449,12 @@ def finished_push(out: str, cfg: dict) -> dict | None:
             metrics = json.load(f)
     except (OSError, ValueError):
         return None
-    same = isinstance(metrics, dict) and metrics.get("config") == json.loads(json.dumps(cfg))
-    return metrics if same else None
+    if not isinstance(metrics, dict):
+        return None
+    from saphari_jax.engine import checkpoint
+
+    inputs.check_record(out, "metrics.json", metrics, checkpoint.read(os.path.join(out, inputs.CKPT))[1])
+    return metrics
 
 
 def _na(text: str) -> str:

@@ -414,7 +414,10 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                 summary = json.load(fh)
         except (OSError, ValueError):  # no summary yet: the final evaluation below writes it
             summary = None
-        if summary is not None:
+        if isinstance(summary, dict):
+            from saphari_jax.engine import checkpoint
+
+            inputs.check_record(out, "summary.json", summary, checkpoint.read(resume_from)[1])
             print(f"sweep: the sweep in {out} finished earlier ({n_tells} updates); its summary:")
             print_summary(summary, out, wrote=False)
             return 0

@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from experiments import report
+from experiments import inputs, report
 from experiments.push import SWEEPABLE
 
 BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
@@ -128,6 +128,7 @@ def write_outputs(out, cfg, rows, timing, devices, plots=True, physics_check=Non
         **({"physics_check": physics_check} if physics_check is not None else {}),
         "software": report.software(),
         "timing_s": timing,
+        "checkpoint": inputs.checkpoint_record(out),  # the checkpoint these results come from
     }
     summary = report.strict_json(summary)
     report.write_json(os.path.join(out, "summary.json"), summary)

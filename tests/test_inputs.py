@@ -73,15 +73,29 @@ def _copy_finished(out: Path, done: Path) -> None:
     shutil.copytree(done, out)
 
 
-def _rewrite_checkpoint(out: Path, done: Path, edit: Callable[[dict, dict], None]) -> None:
-    """A copy of the finished run whose checkpoint entries / meta `edit` changed (rewritten as npz)."""
+def _rewrite_checkpoint(out: Path, done: Path, edit: Callable[[dict, dict], None], seal: bool = True,
+                        record: bool = False) -> None:
+    """A copy of the finished run whose checkpoint entries / meta `edit` changed (rewritten as npz).
+
+    With `seal` the edited file gets a fresh digest, as a deliberate edit would: what the
+    run's value checks must then catch; without it the digest is the old one's. With `record`
+    metrics.json records the fresh digest too.
+    """
+    from saphari_jax.engine import checkpoint
+
     _copy_finished(out, done)
     path = out / "checkpoint.npz"
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(bytes(arrays.pop("__meta__")).decode())
     edit(arrays, meta)
+    if seal:
+        meta[checkpoint.DIGEST] = checkpoint.digest(arrays, meta)
     arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    if record:  # metrics.json as if written from the edited checkpoint
+        metrics = json.loads((out / "metrics.json").read_text())
+        metrics["checkpoint"]["digest"] = meta[checkpoint.DIGEST]
+        (out / "metrics.json").write_text(json.dumps(metrics))
     with open(path, "wb") as f:
         np.savez(f, **arrays)
 
@@ -134,6 +148,8 @@ def _foreign_checkpoint(out: Path, done: Path) -> None:
 def _first_update_only(arrays, meta):
     """The finished run as its checkpoint after update 1 of 2 (an unfinished run)."""
     meta["rows"] = meta["rows"][:len(meta["rows"]) // meta["n_done"]]
+    arrays[".n_rollouts"] = arrays[".n_rollouts"] // meta["n_done"]
+    arrays[".n_updates"] = np.maximum(arrays[".n_updates"] - (meta["n_done"] - 1), 0)
     meta["n_done"] = 1
 
 
@@ -142,6 +158,38 @@ def _edited_xi_x(arrays, meta):
     _first_update_only(arrays, meta)
     arrays[".hyper.xi_x"] = arrays[".hyper.xi_x"].copy()
     arrays[".hyper.xi_x"][0] = 0.9
+
+
+def _set(key, value, index=(0,)):
+    """An edit of one entry of the checkpoint: `value` at `index` of `key`."""
+    def edit(arrays, meta):
+        arrays[key] = arrays[key].copy()
+        arrays[key][index] = value
+    return edit
+
+
+def _unfinished(edit):
+    def both(arrays, meta):
+        _first_update_only(arrays, meta)
+        edit(arrays, meta)
+    return both
+
+
+def _no_digest(arrays, meta):
+    meta.pop("digest")
+
+
+def _other_config(arrays, meta):
+    """The checkpoint of a run of another config (its meta's config and hash), copied into the folder."""
+    from experiments import inputs
+
+    meta["config"] = dict(meta["config"], seeds=[7])
+    meta["config_hash"] = inputs.config_hash(meta["config"])
+
+
+def _nudged_theta(arrays, meta):
+    """Another checkpoint of the same config: its attractors 1 mm apart."""
+    arrays[".theta.theta_x"] = arrays[".theta.theta_x"] + 1e-3
 
 
 def _locked(holder):
@@ -251,6 +299,37 @@ CASES = [
          r"continues it", setup=lambda out, done: _rewrite_checkpoint(out, done, _first_update_only)),
     Case("edited-hyper", PUSH_TINY + ["--resume"], r"learner 0 \(.*seed 0\) learned with xi_x = 0.9, but this run's "
          r"config gives xi_x = 0.04", setup=lambda out, done: _rewrite_checkpoint(out, done, _edited_xi_x)),
+    # checkpoint integrity: the digest, then the learned values of a re-sealed edit, then metrics.json's record
+    Case("edited-without-digest", PUSH_TINY + ["--resume"], r"checkpoint .* does not match its digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".hyper.xi_x", 0.9)), seal=False)),
+    Case("n-updates-edited", PUSH_TINY + ["--resume"], r"\.n_updates = \[9, 0\] is out of range; allowed: ints in "
+         r"\[0, 1\]", setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".n_updates", 9)))),
+    Case("n-rollouts-edited", PUSH_TINY + ["--resume"], r"\.n_rollouts = \[15, 10\]; allowed: 10 for every",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".n_rollouts", 15))),
+    Case("theta-p-not-psd", PUSH_TINY + ["--resume"], r"\.theta\.theta_p\[0, 2\]: smallest eigenvalue -500 < 0",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", -500 * np.eye(3), (0, 2)))),
+    Case("theta-p-asymmetric", PUSH_TINY + ["--resume"], r"\.theta\.theta_p: not symmetric",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", 50.0, (0, 1, 0, 2)))),
+    Case("theta-p-too-stiff", PUSH_TINY + ["--resume"], r"stiffness eigenvalue of 1e\+09 N/m; allowed: at most",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", 1e9 * np.eye(3), (1, 4)))),
+    Case("theta-x-huge", PUSH_TINY + ["--resume"], r"\.theta\.theta_x holds an attractor 1e\+300 m from the origin",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".theta.theta_x", 1e300,
+                                                                                 (0, 3, 1))))),
+    Case("checkpoint-without-digest", PUSH_TINY + ["--resume"], r"records no digest of its content",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _no_digest, seal=False)),
+    Case("finished-other-checkpoint", PUSH_TINY + ["--resume"], r"checkpoint.npz does not belong to the run "
+         r"metrics.json records: metrics.json records checkpoint digest [0-9a-f]{12}\.\.\., the checkpoint has",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta)),
+    Case("render-other-config", ["render", "{out}"], r"^saphari-jax render: error: .*checkpoint.npz does not belong "
+         r"to the run metrics.json records: metrics.json has seeds=\[0\], the checkpoint seeds=\[7\]",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _other_config)),
+    Case("render-other-checkpoint", ["render", "{out}"], r"metrics.json records checkpoint digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta)),
+    Case("render-edited", ["render", "{out}"], r"^saphari-jax render: error: checkpoint .* does not match its digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta, seal=False)),
+    Case("render-not-psd", ["render", "{out}"], r"not this run's checkpoint: .*smallest eigenvalue",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", -500 * np.eye(3), (0, 2)),
+                                                 record=True)),
     Case("checkpoint-is-a-folder", PUSH_TINY + ["--resume"], r"checkpoint.npz is not a file",
          setup=_a_folder_named("checkpoint.npz")),
     Case("checkpoint-is-a-folder-overwrite", PUSH_TINY + ["--overwrite"], r"checkpoint.npz is not a file",

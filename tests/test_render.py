@@ -102,11 +102,16 @@ def fake_results(folder, cfg, states, learned):
     """A push run's folder as `push.run` leaves it, without learning: metrics.json and checkpoint.npz."""
     import jax
 
+    from experiments import inputs
+
     states = jax.device_get(states)._replace(theta=learned)
+    if cfg.runs_ablation:  # the attractor-only twins after the configured learners
+        states = jax.tree.map(lambda a: np.concatenate([a, a]), states)
     os.makedirs(folder, exist_ok=True)
-    checkpoint.save(os.path.join(folder, "checkpoint.npz"), states, meta={"n_done": 1, "rows": []})
+    checkpoint.save(os.path.join(folder, "checkpoint.npz"), states,
+                    meta={**inputs.run_meta(cfg.to_dict(), cfg.n_tells), "n_done": 1, "rows": []})
     with open(os.path.join(folder, "metrics.json"), "w") as f:
-        json.dump({"config": cfg.to_dict()}, f)
+        json.dump({"config": cfg.to_dict(), "checkpoint": inputs.checkpoint_record(folder)}, f)
 
 
 @pytest.mark.slow

@@ -181,8 +181,13 @@ def test_progress_bar_figures_are_named():
 
 def test_a_finished_run_missing_a_file_is_not_finished(tmp_path):
     """A run stopped while writing its figures: `finished_push` says so, and `--resume` writes them again."""
+    from experiments import inputs
+    from saphari_jax.engine import checkpoint
+
     cfg = {"robot": "pusher", "seeds": [0]}
-    report.write_json(str(tmp_path / "metrics.json"), {"config": cfg})
+    checkpoint.save(str(tmp_path / inputs.CKPT), {"a": np.zeros(2)}, meta=inputs.run_meta(cfg, 1))
+    report.write_json(str(tmp_path / "metrics.json"), {"config": cfg,
+                                                       "checkpoint": inputs.checkpoint_record(str(tmp_path))})
     assert report.finished_push(str(tmp_path), cfg) is None  # only metrics.json
     for name in report.PUSH_FILES[1:]:
         (tmp_path / name).write_text("x")
@@ -190,3 +195,29 @@ def test_a_finished_run_missing_a_file_is_not_finished(tmp_path):
     assert report.finished_push(str(tmp_path), dict(cfg, robot="arm")) is None  # ext_torque.png missing
     (tmp_path / "velocity.png").unlink()
     assert report.finished_push(str(tmp_path), cfg) is None
+
+
+def test_a_finished_run_whose_checkpoint_is_another_runs_is_refused(tmp_path):
+    """metrics.json records the checkpoint it came from: a checkpoint of another config, or another
+    checkpoint of the same config, is refused naming what differs."""
+    from experiments import inputs
+    from saphari_jax.engine import checkpoint
+
+    cfg = {"robot": "pusher", "seeds": [0]}
+    ckpt = str(tmp_path / inputs.CKPT)
+    checkpoint.save(ckpt, {"a": np.zeros(2)}, meta=inputs.run_meta(cfg, 1))
+    report.write_json(str(tmp_path / "metrics.json"), {"config": cfg,
+                                                       "checkpoint": inputs.checkpoint_record(str(tmp_path))})
+    for name in report.PUSH_FILES[1:]:
+        (tmp_path / name).write_text("x")
+    assert report.finished_push(str(tmp_path), cfg)["config"] == cfg
+    checkpoint.save(ckpt, {"a": np.ones(2)}, meta=inputs.run_meta(cfg, 1))  # same config, other arrays
+    with pytest.raises(inputs.InputError, match=r"checkpoint.npz does not belong to the run metrics.json records: "
+                       r"metrics.json records checkpoint digest [0-9a-f]{12}\.\.\., the checkpoint has"):
+        report.finished_push(str(tmp_path), cfg)
+    checkpoint.save(ckpt, {"a": np.zeros(2)}, meta=inputs.run_meta(dict(cfg, seeds=[1]), 1))
+    with pytest.raises(inputs.InputError, match=r"metrics.json has seeds=\[0\], the checkpoint seeds=\[1\]"):
+        report.finished_push(str(tmp_path), cfg)
+    report.write_json(str(tmp_path / "metrics.json"), {"config": dict(cfg, seeds=[1])})  # an older metrics.json
+    with pytest.raises(inputs.InputError, match=r"records no checkpoint digest"):
+        report.finished_push(str(tmp_path), cfg)

@@ -8,10 +8,18 @@ and no user would pick it (`TMP_PREFIX` + pid + random part + `TMP_SUFFIX`, e.g.
 every entry (so a damaged file fails its zip checksums there, as a ValueError); loading
 needs a template pytree of the same structure (e.g. a fresh `learner.init(...)`) and
 refuses files whose keys, shapes or dtypes differ.
+
+Every checkpoint records a digest (`digest`: SHA-256 of its arrays, their names, shapes
+and dtypes, and of its meta dict, the run's config among it) in its meta entry, and
+`read` refuses a file whose content no longer matches it: an entry edited by hand, or a
+file written without one (by hand, or by a version of this program that wrote none),
+never passes for the run's own. The digest tells apart edits, not intent: a file edited
+and given a fresh digest is caught only by the value checks of the run loading it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -35,10 +43,26 @@ def _flat(tree) -> dict[str, np.ndarray]:
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
 
 
+DIGEST = "digest"  # the meta key of a checkpoint's digest
+
+
+def digest(arrays: dict, meta: dict) -> str:
+    """SHA-256 (hex) of a checkpoint's arrays (by name: dtype, shape, bytes) and its meta dict (but `DIGEST`)."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(json.dumps([k, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps({k: v for k, v in meta.items() if k != DIGEST}, sort_keys=True).encode())
+    return h.hexdigest()
+
+
 def save(path: str, tree: Any, meta: dict | None = None) -> None:
-    """Writes `tree` (arrays only) and a JSON-serialisable `meta` dict atomically to `path`."""
+    """Writes `tree` (arrays only) and a JSON-serialisable `meta` dict atomically to `path`, with its `digest`."""
     arrays = _flat(tree)
-    arrays["__meta__"] = np.frombuffer(json.dumps(meta or {}).encode(), dtype=np.uint8)
+    meta = json.loads(json.dumps(meta or {}))  # as `read` will see it (tuples as lists)
+    meta[DIGEST] = digest(arrays, meta)
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f"{TMP_PREFIX}{os.getpid()}-", suffix=TMP_SUFFIX)
@@ -95,7 +119,7 @@ def read(path: str) -> tuple[dict[str, np.ndarray], dict]:
 
     Raises ValueError for anything that is not an intact checkpoint: a truncated or
     foreign file, a flipped byte (the zip checksum of the entry it lands in), a missing or
-    malformed meta entry.
+    malformed meta entry, no digest or one its content does not match (`digest`).
     """
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -105,6 +129,13 @@ def read(path: str) -> tuple[dict[str, np.ndarray], dict]:
         raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict):
         raise ValueError(f"checkpoint {path} is damaged or not a checkpoint (its meta entry is not an object)")
+    recorded = meta.get(DIGEST)
+    if not isinstance(recorded, str):
+        raise ValueError(f"checkpoint {path} records no digest of its content; allowed: a checkpoint this "
+                         "program wrote (a file written by hand or by an older version is not resumed)")
+    if digest(data, meta) != recorded:
+        raise ValueError(f"checkpoint {path} does not match its digest: an entry was changed after it was "
+                         "written (edited by hand, or damaged)")
     return data, meta
 
 
