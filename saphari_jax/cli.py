@@ -7,6 +7,7 @@ A static table of subcommands: each names a module exposing `add_arguments(parse
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -37,6 +38,75 @@ def compilation_cache_dir() -> str | None:
         return os.environ["JAX_COMPILATION_CACHE_DIR"]
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.environ.get("SAPHARI_JAX_CACHE_DIR") or os.path.join(base, "saphari_jax", "jax")
+
+
+# what mujoco accepts in MUJOCO_GL when it is first imported (it raises on anything else), by system
+MUJOCO_GL_VALUES = {"Linux": ("egl", "osmesa", "glfw", "glx"), "Darwin": ("glfw", "cgl"), "Windows": ("glfw", "wgl")}
+MUJOCO_GL_OFF = ("disable", "disabled", "off", "false", "0", "enable", "enabled", "on", "true", "1", "")
+EXIT_REFUSED = 2  # as a refused flag (argparse's own code)
+
+
+def mujoco_gl_error() -> str | None:
+    """The refusal of a MUJOCO_GL mujoco would refuse at import (one line), or None."""
+    import platform
+
+    v = os.environ.get("MUJOCO_GL")
+    if v is None:
+        return None
+    backends = MUJOCO_GL_VALUES.get(platform.system(), ("glfw",))
+    if v.lower().strip() in backends + MUJOCO_GL_OFF:
+        return None
+    return (f"MUJOCO_GL = {v!r} is out of range; allowed: {', '.join(backends)} or disable (the OpenGL backend "
+            "MuJoCo renders with), or unset it")
+
+
+def cache_error() -> str | None:
+    """The refusal of a compilation cache folder that a variable names and that cannot be one, or None."""
+    path = compilation_cache_dir()
+    if path is None:
+        return None
+    var = next((k for k in ("JAX_COMPILATION_CACHE_DIR", "SAPHARI_JAX_CACHE_DIR", "XDG_CACHE_HOME")
+                if os.environ.get(k)), None)
+    if var is None:  # the default folder under the home folder: a run goes on without a cache there
+        return None
+    where = f"{var} = {os.environ[var]!r}"
+    probe = os.path.abspath(path)
+    real = os.path.realpath(probe)
+    if any(real == top or real.startswith(top + "/") for top in ("/proc", "/sys", "/dev")):
+        return f"{where}: the compilation cache folder {path!r} lies on a kernel file system; allowed: a folder on a disk"
+    if os.path.lexists(probe) and not os.path.isdir(probe):
+        return f"{where}: the compilation cache folder {path!r} exists and is not a folder; allowed: a folder"
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe) or not os.access(probe, os.W_OK | os.X_OK):
+        return (f"{where}: the compilation cache folder {path!r} cannot be written ({probe!r} is not a writable "
+                "folder); allowed: a writable folder, or SAPHARI_JAX_CACHE=0 for no cache")
+    return None
+
+
+def platform_error(args) -> str | None:
+    """The refusal of a JAX_PLATFORMS that JAX cannot start on this machine (one line), or None.
+
+    JAX starts its platforms here, once the flags are read: a multi-host sweep starts them
+    only after `jax.distributed.initialize`, so it is left to JAX's own message.
+    """
+    v = os.environ.get("JAX_PLATFORMS")
+    if not v or getattr(args, "distributed", False):
+        return None
+    import jax
+
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError) as e:  # an unknown name, or a known one this machine lacks
+        why = " ".join(str(e).split()) or "no device of it"
+        return (f"JAX_PLATFORMS = {v!r}: JAX cannot start it on this machine ({why[:200]}); allowed: a platform "
+                "this machine has (cpu everywhere), or unset it")
+    return None
+
+
+def _refuse(line: str) -> int:
+    print(f"saphari-jax: error: {line}", file=sys.stderr)
+    return EXIT_REFUSED
 
 
 def _enable_compilation_cache() -> None:
@@ -79,16 +149,36 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv) -> int:
-    mods = {name: importlib.import_module(f"experiments.{mod}") for name, (mod, _) in COMMANDS.items()}
-    parser = ArgumentParser(prog="saphari-jax", description="C-PI2 and DS modulation of SAPHARI D6.2.1 in JAX "
-                            "and MuJoCo: pick a command", epilog=EXAMPLES,
-                            formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, (_, help_) in COMMANDS.items():
-        mods[name].add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    gl = mujoco_gl_error()
+    if gl is not None and not any(a in ("-h", "--help") for a in argv):
+        return _refuse(gl)
+    with _mujoco_gl_off() if gl is not None else contextlib.nullcontext():  # --help needs no OpenGL
+        mods = {name: importlib.import_module(f"experiments.{mod}") for name, (mod, _) in COMMANDS.items()}
+        parser = ArgumentParser(prog="saphari-jax", description="C-PI2 and DS modulation of SAPHARI D6.2.1 in JAX "
+                                "and MuJoCo: pick a command", epilog=EXAMPLES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
+        sub = parser.add_subparsers(dest="command", required=True)
+        for name, (_, help_) in COMMANDS.items():
+            mods[name].add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
+        args = parser.parse_args(argv)
+    for error in (lambda: gl, cache_error, lambda: platform_error(args)):
+        line = error()
+        if line is not None:
+            return _refuse(line)
     _enable_compilation_cache()
     return int(mods[args.command].main(args) or 0)
+
+
+@contextlib.contextmanager
+def _mujoco_gl_off():
+    """MUJOCO_GL=disable while mujoco is imported (it refuses an unknown value), then as it was."""
+    old = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        yield
+    finally:
+        os.environ["MUJOCO_GL"] = old
 
 
 if __name__ == "__main__":

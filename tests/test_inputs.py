@@ -532,6 +532,60 @@ def test_read_only_out_is_refused(tmp_path, finished):
         out.chmod(0o755)
 
 
+# (environment overrides, argv, exit code, regex of the one stderr line or, for exit 0, of stdout); "{file}"
+# is a file, "{cache}" the tests' compilation cache; None removes a variable
+ENV_CASES = {
+    "mujoco-gl-bogus": ({"MUJOCO_GL": "bogus"}, ["push", "--print-config"], 2,
+                        r"^saphari-jax: error: MUJOCO_GL = 'bogus' is out of range; allowed: egl, osmesa"),
+    "mujoco-gl-bogus-help": ({"MUJOCO_GL": "bogus"}, ["--help"], 0, r"^usage: saphari-jax "),
+    "mujoco-gl-bogus-push-help": ({"MUJOCO_GL": "bogus"}, ["push", "--help"], 0, r"^usage: saphari-jax push "),
+    "jax-platforms-unknown": ({"JAX_PLATFORMS": "bogus"}, ["push", "--print-config"], 2,
+                              r"^saphari-jax: error: JAX_PLATFORMS = 'bogus': JAX cannot start it on this machine"),
+    "jax-platforms-cuda-help": ({"JAX_PLATFORMS": "cuda"}, ["sweep", "--help"], 0, r"^usage: saphari-jax sweep "),
+    "jax-cache-a-file": ({"JAX_COMPILATION_CACHE_DIR": "{file}"}, ["push", "--print-config"], 2,
+                         r"^saphari-jax: error: JAX_COMPILATION_CACHE_DIR = '.*': the compilation cache folder .* "
+                         r"exists and is not a folder"),
+    "saphari-cache-under-a-file": ({"JAX_COMPILATION_CACHE_DIR": None, "SAPHARI_JAX_CACHE_DIR": "{file}/jax"},
+                                   ["push", "--print-config"], 2, r"^saphari-jax: error: SAPHARI_JAX_CACHE_DIR = "
+                                   r"'.*/jax': the compilation cache folder .* cannot be written"),
+    "xdg-cache-under-proc": ({"JAX_COMPILATION_CACHE_DIR": None, "XDG_CACHE_HOME": "/proc/saphari"},
+                             ["push", "--print-config"], 2, r"^saphari-jax: error: XDG_CACHE_HOME = '/proc/saphari': "
+                             r"the compilation cache folder .* lies on a kernel file system"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ENV_CASES))
+def test_bad_environment_is_one_line(name, tmp_path):
+    """A variable mujoco or JAX reads, out of range: one line naming it, exit 2; --help works regardless."""
+    env, argv, rc, match = ENV_CASES[name]
+    (tmp_path / "f").write_text("a file\n")
+    full = _env(tmp_path / "cache")
+    for k, v in env.items():
+        if v is None:
+            full.pop(k, None)
+        else:
+            full[k] = v.replace("{file}", str(tmp_path / "f"))
+    r = subprocess.run(CLI + argv, capture_output=True, text=True, timeout=300, env=full, cwd=tmp_path)
+    assert r.returncode == rc and "Traceback" not in r.stderr, (r.returncode, r.stderr[-2000:])
+    if rc == 0:
+        assert re.search(match, r.stdout), r.stdout[:500]
+    else:
+        lines = [line for line in r.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and re.search(match, lines[0]), r.stderr[-2000:]
+
+
+def test_a_gpu_platform_without_a_gpu_is_one_line(tmp_path):
+    import jax
+
+    if any(d.platform == "gpu" for d in jax.devices()):
+        pytest.skip("this machine has a GPU")
+    r = subprocess.run(CLI + ["push", "--print-config"], capture_output=True, text=True, timeout=300,
+                       env=dict(_env(tmp_path / "cache"), JAX_PLATFORMS="cuda"), cwd=tmp_path)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
+    assert re.search(r"^saphari-jax: error: JAX_PLATFORMS = 'cuda': JAX cannot start it on this machine", lines[0])
+
+
 def _dead_pid() -> int:
     """The pid of a process that has ended (a fresh `true`, waited for)."""
     p = subprocess.Popen(["true"])
