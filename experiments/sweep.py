@@ -316,7 +316,38 @@ def check_device_flags(cpu_devices=None, distributed=False, coordinator=None, nu
     for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
                             ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
         if v is not None and not (inputs.is_int(v) and lo <= v <= hi):
-            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]", field=flag)
+            extra = f" (--num-processes is {num_processes})" if flag == "--process-id" and num_processes else ""
+            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]{extra}",
+                                    field=flag)
+    if process_id is not None and num_processes is None:
+        raise inputs.InputError(f"--process-id = {process_id!r} needs --num-processes (this process's number is "
+                                "one of 0 to N - 1); give both, or neither to take them from the cluster's "
+                                "environment", field="--process-id")
+    if coordinator is not None:
+        check_coordinator(coordinator)
+
+
+def check_coordinator(v) -> None:
+    """Refuses a --coordinator that is not HOST:PORT (a host name, an IPv4 address or a bracketed IPv6 one,
+    and a port in [1, 65535]) in one line."""
+    import ipaddress
+    import re
+
+    allowed = "HOST:PORT with a host name or IP address and a port in [1, 65535], e.g. node0:1234"
+    host, sep, port = str(v).rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            host = ""
+    elif not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9-]{0,62})(\.[A-Za-z0-9]([A-Za-z0-9-]{0,62}))*", host):
+        host = ""
+    if not sep or not host or len(host) > 253:
+        raise inputs.InputError(f"--coordinator = {v!r}: no host; allowed: {allowed}", field="--coordinator")
+    if not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise inputs.InputError(f"--coordinator = {v!r}: port {port!r} is out of range; allowed: {allowed}",
+                                field="--coordinator")
 
 
 def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_processes=None,

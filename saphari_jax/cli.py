@@ -12,6 +12,8 @@ import importlib
 import os
 import sys
 
+from saphari_jax.config import refuse_repeats, strip_given
+
 # subcommand -> (module under experiments/ with add_arguments(parser) and main(args) -> int, one-line
 # help); imported in `main`, so that Ctrl-C during the imports gets one line too
 COMMANDS = {
@@ -127,6 +129,10 @@ class ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (--help lists the flags)\n")
 
+    def parse_known_args(self, args=None, namespace=None):
+        ns, rest = super().parse_known_args(args, namespace)
+        return strip_given(ns), rest
+
 
 EXAMPLES = """examples:
   saphari-jax push                  the pushing reproduction (Figs. 3-4) into results/push
@@ -161,6 +167,7 @@ def _main(argv) -> int:
         sub = parser.add_subparsers(dest="command", required=True)
         for name, (_, help_) in COMMANDS.items():
             mods[name].add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
+        refuse_repeats(parser)  # every flag at most once
         args = parser.parse_args(argv)
     for error in (lambda: gl, cache_error, lambda: platform_error(args)):
         line = error()

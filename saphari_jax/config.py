@@ -245,6 +245,49 @@ class Once(argparse.Action):
         setattr(namespace, self.dest, values)
 
 
+_GIVEN = "_flags_given"  # namespace attribute: the flags `refuse_repeats` saw in one parse
+
+
+def refuse_repeats(parser: argparse.ArgumentParser) -> None:
+    """Makes every optional flag of `parser` and of its subcommands refuse a second occurrence, as `Once`
+    does for the config fields: a repeated --out, --config, --resume or --seed never silently wins.
+
+    Flags that collect several occurrences on purpose (action "append", e.g. sweep's --base) and help
+    are left as they are. The parse's record of the flags seen is removed from the namespace once the
+    parse ends (`strip_given`).
+    """
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                refuse_repeats(sub)
+            continue
+        if (not action.option_strings or isinstance(action, (Once, argparse._HelpAction, argparse._AppendAction,
+                                                              argparse._VersionAction))
+                or getattr(type(action), "_refuses_repeats", False)):
+            continue
+        action.__class__ = type(f"Once{type(action).__name__}", (type(action),),
+                                {"__call__": _once_call, "_refuses_repeats": True})
+
+
+def _once_call(self, parser, namespace, values, option_string=None):
+    seen = getattr(namespace, _GIVEN, None)
+    if seen is None:
+        seen = set()
+        setattr(namespace, _GIVEN, seen)
+    if self.dest in seen:
+        names = " / ".join(self.option_strings)
+        raise argparse.ArgumentError(self, f"given twice; give {names} once")
+    seen.add(self.dest)
+    super(type(self), self).__call__(parser, namespace, values, option_string)
+
+
+def strip_given(namespace: argparse.Namespace) -> argparse.Namespace:
+    """The namespace without `refuse_repeats`'s record."""
+    if hasattr(namespace, _GIVEN):
+        delattr(namespace, _GIVEN)
+    return namespace
+
+
 def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(), dest_prefix: str = "") -> None:
     """One flag per declared field of `cls` (``--xi-x`` for ``xi_x``), default None (not given).
 
