@@ -30,6 +30,7 @@ from saphari_jax import modulation as mod
 
 OUTPUTS = ("fig1a.png", "fig1b.png", "metrics.json")
 MAX_STEPS = 1_000_000  # RK4 steps t_final / dt (each trajectory is kept in memory)
+MAX_START = 100.0  # m, largest |coordinate| of --start
 
 CANDIDATE_STARTS = np.array(
     [[0.3, 0.1, 0.2], [0.4, -0.2, 0.1], [-0.3, 0.2, 0.3], [0.2, 0.2, -0.2], [0.35, 0.0, 0.1]]
@@ -43,8 +44,11 @@ class ModulationConfig:
     t_final: float = setting(60.0, "how long to follow each trajectory", unit="s", lo=0, hi=1e5, lo_open=True)
     dt: float = setting(1e-3, "time step of the integration (Runge-Kutta, 4th order)", unit="s", lo=0, hi=1,
                         lo_open=True)
+    # the obstacle and the goal lie within 1 m of the origin; far beyond MAX_START, V = p^T P p overflows
+    # the float type the flow is integrated in, and every figure would be NaN
     start: tuple | None = setting(None, "start point x y z (default: the one of a few candidates that settles on "
-                                  "its orbit soonest)", kind="reals", size=3, unit="m", optional=True)
+                                  "its orbit soonest)", kind="reals", size=3, unit="m", optional=True,
+                                  lo=-MAX_START, hi=MAX_START)
     constraint: str = setting("blended", "how the optimal correction u* treats the obstacle (eqs. 3-5): blended "
                               "(exact on its surface, free far from it), tangent_u (never pushes along its "
                               "normal) or paper_eq5 (eq. (5) as printed)", choices=mod.CONSTRAINTS)

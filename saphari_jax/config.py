@@ -71,7 +71,8 @@ class Setting:
         if self.kind == "ints":
             return f"{what} in [{lo}, {hi}]"
         if self.kind == "reals":
-            return f"{self.size} finite numbers{unit}" + (" or none" if self.optional else "")
+            span = f" in [{lo}, {hi}]" if self.lo is not None or self.hi is not None else ""
+            return f"{self.size} finite numbers{span}{unit}" + (" or none" if self.optional else "")
         none = " or none" if self.optional else ""
         return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}{unit}{none}"
 
@@ -84,7 +85,8 @@ class Setting:
             return self.allowed()
         unit = f" {self.unit}" if self.unit and unit else ""
         if self.kind == "reals":
-            return f"{self.size} numbers" + (f", in {self.unit}" if self.unit else "")
+            span = "" if self.lo is None or self.hi is None else f" from {_num(self.lo)} to {_num(self.hi)}"
+            return f"{self.size} numbers{span}" + (f", in {self.unit}" if self.unit else "")
         lo = None if self.lo is None else _num(self.lo)
         hi = None if self.hi is None else _num(self.hi)
         if lo is not None and hi is not None and not (self.lo_open or self.hi_open):
@@ -106,8 +108,8 @@ class Setting:
     def ok(self, v) -> bool:
         if v is None and self.optional:
             return True
-        if self.kind == "reals":
-            return isinstance(v, (list, tuple)) and len(v) == self.size and all(is_real(x) for x in v)
+        if self.kind == "reals":  # each number in range where one is given
+            return isinstance(v, (list, tuple)) and len(v) == self.size and all(self._in(x, is_real) for x in v)
         if self.choices:
             return isinstance(v, str) and v in self.choices
         if self.kind == "bool":

@@ -484,6 +484,9 @@ CASES = [
     Case("modulation-held", ["modulation", "--out", "{out}"], r"held by another run", setup=_locked(OTHER_HOST)),
     Case("modulation-dt-twice", ["modulation", "--out", "{out}", "--dt", "0.01", "--dt", "0.02"],
          r"argument --dt: given twice"),
+    Case("modulation-start-overflows", ["modulation", "--out", "{out}", "--start", "1e308", "0", "0"],
+         r"^saphari-jax modulation: error: start = \[1e\+308, 0.0, 0.0\] is out of range; allowed: 3 finite "
+         r"numbers in \[-100, 100\] m"),
     Case("modulation-start-inside", ["modulation", "--out", "{out}", "--start", "0.2", "0.01", "0.1"],
          r"start \[0.2, 0.01, 0.1\] .*inside obstacle"),
 ]
