@@ -482,6 +482,7 @@ def guard_outputs(out: str, outputs, overwrite: bool, writer: bool = True) -> No
     try:
         found = matching(out, outputs)
         _plain_files(out, found)
+        found += _other_outputs(out, found, overwrite)
         if found and not overwrite:
             raise InputError(f"results folder {out!r} already holds outputs ({_names(found)}); pass --overwrite "
                              "to replace them or choose another --out", field="--out")
@@ -491,6 +492,28 @@ def guard_outputs(out: str, outputs, overwrite: bool, writer: bool = True) -> No
         if took:
             _release(_key(out))
         raise
+
+
+RUN_COMMANDS = ("toy", "push", "modulation", "sweep")  # the commands writing a results folder (their OUTPUTS)
+
+
+def all_outputs() -> tuple:
+    """The glob patterns of every file any command writes into its results folder."""
+    import importlib
+
+    return tuple(dict.fromkeys(p for c in RUN_COMMANDS for p in importlib.import_module(f"experiments.{c}").OUTPUTS))
+
+
+def _other_outputs(out: str, found, overwrite: bool) -> list[str]:
+    """Outputs of another command's run in `out` (beyond `found`, this command's): with `overwrite` they
+    are replaced along with it (returned), else refused, so that a folder never ends up half one run and
+    half another. (A checkpoint there is judged by its own refusals first: `overwrite` is true then.)"""
+    others = [n for n in matching(out, all_outputs()) if n not in found]
+    _plain_files(out, others)
+    if others and not overwrite:
+        raise InputError(f"results folder {out!r} holds the outputs of another command's run ({_names(others)}); "
+                         "pass --overwrite to replace all of them or choose another --out", field="--out")
+    return others
 
 
 def _names(found) -> str:
@@ -607,9 +630,10 @@ def _prepare(out, cfg, resume, overwrite, outputs, n_learners, n_tells, writer) 
         raise InputError(f"results folder {out!r}: {CKPT} is not a file (a folder or a broken link); move it "
                          "away or choose another --out", field="--out")
     _plain_files(out, found)
+    others = _other_outputs(out, found, overwrite or os.path.exists(path))
     if overwrite:
         if writer:
-            remove(out, found)
+            remove(out, found + others)
     elif os.path.exists(path):
         try:
             arrays, meta = checkpoint.read(path)
@@ -630,6 +654,7 @@ def _prepare(out, cfg, resume, overwrite, outputs, n_learners, n_tells, writer) 
             verify_checkpoint(arrays, meta, n_learners, n_tells)
         except ValueError as e:
             raise InputError(f"results folder {out!r}: checkpoint {path} is damaged ({e}){again}") from None
+        _other_outputs(out, found, False)  # this run's checkpoint beside another command's outputs
     elif found:
         raise InputError(f"results folder {out!r} holds the outputs of an earlier run ({_names(found)}) and no "
                          f"checkpoint to {'resume' if resume else 'continue'}; pass --overwrite to replace them "

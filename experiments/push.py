@@ -61,7 +61,9 @@ class PushConfig:
     total_rollouts: int = setting(1000, f"rollouts per learner: {K_DEFAULT} in the first update, "
                                   f"{K_DEFAULT - SIGMA_DEFAULT} new ones in each next, so {K_DEFAULT} plus a multiple "
                                   f"of {K_DEFAULT - SIGMA_DEFAULT}, e.g. 150 or 1000", kind="int", lo=2,
-                                  hi=MAX_ROLLOUTS, aliases=("--rollouts",))
+                                  hi=MAX_ROLLOUTS, aliases=("--rollouts",),
+                                  words=f"an integer --n-rollouts plus a multiple of --n-rollouts minus --n-reuse, at "
+                                  f"most {MAX_ROLLOUTS}")
     n_rollouts: int = setting(K_DEFAULT, "rollouts per update (the paper's K)", kind="int", lo=2, hi=MAX_ROLLOUTS)
     n_reuse: int = setting(SIGMA_DEFAULT, "of those, the best of the previous update reused (the paper's sigma; "
                            "--n-rollouts minus this must divide --n-rollouts)", kind="int", lo=0, hi=MAX_ROLLOUTS)
@@ -299,7 +301,7 @@ EXAMPLES = """examples:
       the default run: 5 random seeds, 1000 rollouts each, into results/push
   saphari-jax push --seeds 0 1 2 --rollouts 150 --xi-x 0.01
       the paper's settings (3 random seeds, 150 rollouts, xi_x 0.01 m)
-  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try
+  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try_push
       a quick try (about half a minute)
   saphari-jax push --robot arm --backend native
       the 7-joint arm instead of the floating pusher

@@ -552,6 +552,9 @@ def render_from_results(results_dir: str, seed: int | None = None, out: str | No
         out = os.path.join(results_dir, video_name(None if i == 0 else seed))
     real = os.path.realpath(out)
     folder = os.path.dirname(real) or "."
+    if os.path.isdir(out):
+        raise inputs.InputError(f"--out = {out!r} is a folder; allowed: a video file name ending in .mp4 (e.g. "
+                                f"{os.path.join(out, 'push.mp4')!r})", field="--out")
     if not out.endswith(".mp4"):
         raise inputs.InputError(f"--out = {out!r} is out of range; allowed: a file name ending in .mp4", field="--out")
     if any(real == r or real.startswith(r + os.sep) for r in ("/proc", "/sys", "/dev")):
@@ -559,7 +562,7 @@ def render_from_results(results_dir: str, seed: int | None = None, out: str | No
                                 field="--out")
     if not (os.path.isdir(folder) and os.access(folder, os.W_OK)):
         raise inputs.InputError(f"--out = {out!r}: its folder {folder!r} is not a writable folder", field="--out")
-    if os.path.lexists(out) and (os.path.isdir(out) or not overwrite):
+    if os.path.lexists(out) and not overwrite:
         raise inputs.InputError(f"--out = {out!r} exists; pass --overwrite to replace it, or choose another --out",
                                 field="--out")
     return render_rollouts(cfg, theta0, learned, out, seed=seed, rollouts=rollouts, **kw)
@@ -569,15 +572,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("results", metavar="RESULTS_DIR",
                    help="folder of a finished push run (its checkpoint.npz and metrics.json)")
     p.add_argument("--seed", type=int, help="the random seed to show (default: the run's first)")
-    p.add_argument("--out", help="video file (default: RESULTS_DIR/push.mp4, or push_seed<N>.mp4 for --seed N "
-                                 "other than the first)")
+    p.add_argument("--out", help="video file, a path as any other (a bare name is written in the current "
+                                 "folder, not in RESULTS_DIR; default: RESULTS_DIR/push.mp4, or push_seed<N>.mp4 "
+                                 "for --seed N other than the first)")
     p.add_argument("--fps", type=float, default=FPS, help="video frames per second (default: %(default)s)")
     p.add_argument("--width", type=int, default=WIDTH,
                    help="width in pixels of each of the two side-by-side views (default: %(default)s)")
     p.add_argument("--height", type=int, default=HEIGHT, help="height in pixels (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="replace the video file if it exists")
-    p.epilog = ("examples:\n  saphari-jax render results/push\n  saphari-jax render results/push --seed 3 "
-                "--out seed3.mp4")
+    p.epilog = ("examples:\n  saphari-jax render results/push --overwrite\n      push.mp4 again (a push run "
+                "renders it already; --no-video leaves it out)\n  saphari-jax render results/push --seed 3\n      "
+                "another random seed's video: results/push/push_seed3.mp4")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
 
 

@@ -206,7 +206,7 @@ EXAMPLES = """examples:
       every combination: 4 settings x 5 random seeds
   saphari-jax sweep --xi-x 0.01 0.04 --p-factor 0.01 0.02 --zip
       in pairs: (0.01, 0.01) and (0.04, 0.02)
-  saphari-jax sweep --xi-x 0.01 0.02 --seeds 0 1 --rollouts 15 --out results/try
+  saphari-jax sweep --xi-x 0.01 0.02 --seeds 0 1 --rollouts 15 --out results/try_sweep
       a quick try (about a minute)
   saphari-jax sweep --print-config --xi-x 0.01 0.02 > sweep.json
   saphari-jax sweep --config sweep.json --out results/mine
@@ -252,11 +252,12 @@ def config_from_args(args) -> SweepConfig:
     A swept field's flag (`--xi-x 0.01 0.02`) is a grid axis; any other PushConfig flag sets
     the base; `--seeds` sets the sweep's seeds.
     """
-    d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config else {}
+    d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config is not None else {}
     cfg = SweepConfig.from_dict(d)
     flags = push.flag_values(args)
     seeds = flags.pop("seeds", None)
     axes = {k: list(flags.pop(k)) for k in SWEEPABLE if k in flags}
+    check_overridden(cfg, flags, axes, seeds, args.config)
     if isinstance(cfg.base, dict):  # anything else is refused by validate
         base = dict(cfg.base)
         given = set()
@@ -290,6 +291,25 @@ def config_from_args(args) -> SweepConfig:
         n = next(iter(lens.values()), 0)
         cfg = dataclasses.replace(cfg, grid={}, settings=[{k: cfg.grid[k][i] for k in cfg.grid} for i in range(n)])
     return cfg.validate()
+
+
+def check_overridden(cfg: SweepConfig, flags: dict, axes: dict, seeds, path) -> None:
+    """Checks the values of the --config file that flags replace, as if no flag replaced them: a bad value
+    in the file is refused even where the command line sets that field (`config.check`'s ranges)."""
+    from saphari_jax import config
+
+    where = f"sweep config {path!r}: "
+    specs = config.settings(push.PushConfig)
+    base = cfg.base if isinstance(cfg.base, dict) else {}
+    replaced = [(f"base.{k}", k, base[k]) for k in [*flags, *axes] if k in base and k in specs]
+    replaced += [(f"grid[{k!r}]", k, v) for k in axes if isinstance(cfg.grid, dict) and k in cfg.grid
+                 for v in (cfg.grid[k] if isinstance(cfg.grid[k], (list, tuple)) else [cfg.grid[k]])]
+    if seeds is not None and cfg.seeds is not None:
+        replaced.append(("seeds", "seeds", list(cfg.seeds) if isinstance(cfg.seeds, tuple) else cfg.seeds))
+    for label, k, v in replaced:
+        if not specs[k].ok(tuple(v) if isinstance(v, list) and specs[k].kind in ("ints", "reals") else v):
+            config.refuse(label, v, specs[k].allowed() + " (the flag replaces it, but the file's value is "
+                          "checked too)", prefix=where)
 
 
 @inputs.one_line_errors("sweep")

@@ -106,8 +106,15 @@ def platform_error(args) -> str | None:
     return None
 
 
-def _refuse(line: str) -> int:
-    print(f"saphari-jax: error: {line}", file=sys.stderr)
+def empty_config_error(args) -> str | None:
+    """--config '' names no file (an unset shell variable, often): refused rather than read as no file."""
+    if getattr(args, "config", None) == "":
+        return "--config '' is out of range; allowed: the name of a JSON file"
+    return None
+
+
+def _refuse(line: str, command: str | None = None) -> int:
+    print(f"saphari-jax{' ' + command if command else ''}: error: {line}", file=sys.stderr)
     return EXIT_REFUSED
 
 
@@ -136,12 +143,14 @@ class ArgumentParser(argparse.ArgumentParser):
 
 EXAMPLES = """examples:
   saphari-jax push                  the pushing reproduction (Figs. 3-4) into results/push
-  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try
+  saphari-jax push --rollouts 20 --seeds 0 1 --out results/try_push
                                     a quick try of it (about half a minute)
   saphari-jax modulation            Fig. 1 into results/modulation
   saphari-jax sweep --xi-x 0.01 0.02 0.04
                                     three noise levels side by side
-  saphari-jax render results/push   the video of a finished push run
+  saphari-jax render results/push --seed 1
+                                    the video of another random seed of a finished
+                                    push run (push.mp4 shows the first)
   saphari-jax push --help           the flags of one command, with examples
 """
 
@@ -169,10 +178,10 @@ def _main(argv) -> int:
             mods[name].add_arguments(sub.add_parser(name, help=help_, description=help_, allow_abbrev=False))
         refuse_repeats(parser)  # every flag at most once
         args = parser.parse_args(argv)
-    for error in (lambda: gl, cache_error, lambda: platform_error(args)):
+    for error in (lambda: gl, lambda: empty_config_error(args), cache_error, lambda: platform_error(args)):
         line = error()
         if line is not None:
-            return _refuse(line)
+            return _refuse(line, args.command)
     _enable_compilation_cache()
     return int(mods[args.command].main(args) or 0)
 

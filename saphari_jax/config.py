@@ -49,6 +49,7 @@ class Setting:
     aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
     size: int = 0  # kind "reals": how many numbers
     optional: bool = False  # None is allowed (e.g. "search for one")
+    words: str = ""  # what the field takes, for --help, where a rule beyond lo and hi decides it
 
     def allowed(self) -> str:
         """What the field takes, for a refusal: choices quoted as a config file spells them ('psd' or
@@ -79,6 +80,8 @@ class Setting:
     def plain(self, unit: bool = True) -> str:
         """What the field takes, in words for --help ("psd or sym_proj", "0 to 1 m", "an integer from 2 to 10");
         without `unit` the unit is left out (a default beside it shows it)."""
+        if self.words:
+            return self.words
         if self.choices:
             return one_of(self.choices)
         if self.kind in ("bool", "object", "str"):

@@ -372,6 +372,19 @@ CASES = [
     Case("sweep-out-twice", ["sweep", "--out", "{out}", "--out", "{out}", "--xi-x", "0.01"],
          r"argument --out: given twice"),
     Case("modulation-out-twice", ["modulation", "--out", "{out}", "--out", "{out}"], r"argument --out: given twice"),
+    Case("config-empty-name", PUSH + ["--config", ""], r"^saphari-jax push: error: --config '' is out of range; "
+         r"allowed: the name of a JSON file"),
+    Case("sweep-config-empty-name", ["sweep", "--out", "{out}", "--config", "", "--xi-x", "0.01"],
+         r"^saphari-jax sweep: error: --config '' is out of range"),
+    Case("sweep-file-base-value-under-a-flag", SWEEP_CFG + ["--decay", "0.9"], r"sweep config '.*cfg.json': "
+         r"base.decay = 7 is out of range; allowed: a number in \(0, 1\] \(the flag replaces it, but the file's "
+         r"value is checked too\)", dict(SWEEP, base=dict(SWEEP["base"], decay=7))),
+    Case("sweep-file-axis-value-under-a-flag", SWEEP_CFG + ["--xi-x", "0.02"], r"grid\['xi_x'\] = -1 is out of "
+         r"range", dict(SWEEP, grid={"xi_x": [0.01, -1]})),
+    Case("sweep-file-seeds-under-a-flag", SWEEP_CFG + ["--seeds", "1"], r"seeds = \[0, 0\] is out of range",
+         dict(SWEEP, seeds=[0, 0])),
+    Case("render-out-a-folder", ["render", "{out}", "--out", "{out}"], r"^saphari-jax render: error: --out = .* is "
+         r"a folder; allowed: a video file name ending in .mp4", setup=_copy_finished),
     # push: the config file's size, nesting and keys; the number of seeds
     Case("config-duplicate-key", PUSH_CFG, r"gives the key 'seeds' twice in one object",
          '{"seeds": [0], "seeds": [1]}'),
@@ -447,6 +460,12 @@ CASES = [
     Case("sweep-cpu-devices", SWEEP_CFG + ["--cpu-devices", "0"], r"--cpu-devices = 0 ", SWEEP),
     Case("sweep-outputs-without-checkpoint", SWEEP_CFG, r"outputs of an earlier run \(results.csv, summary.json\)",
          SWEEP, _outputs_only("results.csv", "summary.json")),
+    Case("sweep-over-modulation-outputs", SWEEP_CFG, r"holds the outputs of another command's run \(fig1a.png, "
+         r"metrics.json\); pass --overwrite to replace all of them", SWEEP, _outputs_only("fig1a.png", "metrics.json")),
+    Case("toy-over-sweep-outputs", ["toy", "--out", "{out}"], r"^saphari-jax toy: error: results folder .* holds the "
+         r"outputs of another command's run \(summary.json\)", setup=_outputs_only("summary.json")),
+    Case("push-over-sweep-outputs-overwrite-dir", PUSH_TINY + ["--overwrite"], r"final_cost.png is a folder",
+         setup=_a_folder_named("final_cost.png")),
     Case("sweep-out-is-a-file", SWEEP_CFG, r"--out .* exists and is not a folder", SWEEP, _a_file),
     Case("sweep-w-goal-nan", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--w-goal", "nan"], r"w_goal = nan "),
     Case("sweep-rollouts-float", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--rollouts", "2.5"],
@@ -572,16 +591,16 @@ ENV_CASES = {
     "mujoco-gl-bogus-help": ({"MUJOCO_GL": "bogus"}, ["--help"], 0, r"^usage: saphari-jax "),
     "mujoco-gl-bogus-push-help": ({"MUJOCO_GL": "bogus"}, ["push", "--help"], 0, r"^usage: saphari-jax push "),
     "jax-platforms-unknown": ({"JAX_PLATFORMS": "bogus"}, ["push", "--print-config"], 2,
-                              r"^saphari-jax: error: JAX_PLATFORMS = 'bogus': JAX cannot start it on this machine"),
+                              r"^saphari-jax push: error: JAX_PLATFORMS = 'bogus': JAX cannot start it on this machine"),
     "jax-platforms-cuda-help": ({"JAX_PLATFORMS": "cuda"}, ["sweep", "--help"], 0, r"^usage: saphari-jax sweep "),
     "jax-cache-a-file": ({"JAX_COMPILATION_CACHE_DIR": "{file}"}, ["push", "--print-config"], 2,
-                         r"^saphari-jax: error: JAX_COMPILATION_CACHE_DIR = '.*': the compilation cache folder .* "
+                         r"^saphari-jax push: error: JAX_COMPILATION_CACHE_DIR = '.*': the compilation cache folder .* "
                          r"exists and is not a folder"),
     "saphari-cache-under-a-file": ({"JAX_COMPILATION_CACHE_DIR": None, "SAPHARI_JAX_CACHE_DIR": "{file}/jax"},
-                                   ["push", "--print-config"], 2, r"^saphari-jax: error: SAPHARI_JAX_CACHE_DIR = "
+                                   ["push", "--print-config"], 2, r"^saphari-jax push: error: SAPHARI_JAX_CACHE_DIR = "
                                    r"'.*/jax': the compilation cache folder .* cannot be written"),
     "xdg-cache-under-proc": ({"JAX_COMPILATION_CACHE_DIR": None, "XDG_CACHE_HOME": "/proc/saphari"},
-                             ["push", "--print-config"], 2, r"^saphari-jax: error: XDG_CACHE_HOME = '/proc/saphari': "
+                             ["push", "--print-config"], 2, r"^saphari-jax push: error: XDG_CACHE_HOME = '/proc/saphari': "
                              r"the compilation cache folder .* lies on a kernel file system"),
 }
 
@@ -615,7 +634,30 @@ def test_a_gpu_platform_without_a_gpu_is_one_line(tmp_path):
                        env=dict(_env(tmp_path / "cache"), JAX_PLATFORMS="cuda"), cwd=tmp_path)
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
-    assert re.search(r"^saphari-jax: error: JAX_PLATFORMS = 'cuda': JAX cannot start it on this machine", lines[0])
+    assert re.search(r"^saphari-jax push: error: JAX_PLATFORMS = 'cuda': JAX cannot start it on this machine", lines[0])
+
+
+def test_help_examples_work_in_the_order_typed():
+    """The examples a newcomer types one after another: the quick tries write different folders, the render
+    example does not ask for the push.mp4 a push run has just written, and --total-rollouts says its rule."""
+    import argparse
+
+    from experiments import push, sweep
+    from saphari_jax import cli
+
+    def outs(text, command):
+        return [re.search(r"--out (\S+)", line).group(1) for line in text.splitlines()
+                if line.strip().startswith(f"saphari-jax {command} ") and "--out" in line and "--config" not in line]
+
+    tries = outs(push.EXAMPLES, "push") + outs(sweep.EXAMPLES, "sweep")
+    assert len(tries) == 2 and len(set(tries)) == 2, tries
+    render_lines = [line for line in cli.EXAMPLES.splitlines() if "saphari-jax render" in line]
+    assert render_lines and all("--seed" in line or "--overwrite" in line for line in render_lines), render_lines
+    p = argparse.ArgumentParser()
+    push.add_arguments(p)
+    text = " ".join(p.format_help().split())
+    assert "an integer --n-rollouts plus a multiple of --n-rollouts minus --n-reuse" in text
+    assert "default 1000; an integer from" not in text
 
 
 def _dead_pid() -> int:
@@ -876,7 +918,8 @@ def test_overwrite_replaces_the_outputs(tmp_path, finished):
 
 
 def test_overwrite_replaces_a_sweep(tmp_path, finished):
-    """A sweep refuses a folder of a finished push run's checkpoint, and replaces it with --overwrite."""
+    """A sweep refuses a folder of a finished push run's checkpoint, and replaces all of its outputs with
+    --overwrite: the folder is never half one run and half another."""
     done, _, cache = finished
     out = tmp_path / "out"
     shutil.copytree(done, out)
@@ -887,4 +930,5 @@ def test_overwrite_replaces_a_sweep(tmp_path, finished):
     assert r.returncode == 2 and "another run" in r.stderr, r.stderr
     r = _cli(argv + ["--overwrite"], cache)
     assert r.returncode == 0, r.stderr
-    assert (out / "results.csv").exists() and (out / "metrics.json").exists()  # push's files are not the sweep's
+    assert (out / "results.csv").exists() and not (out / "metrics.json").exists()  # push's files replaced too
+    assert not (out / "claims.md").exists() and not (out / "velocity.png").exists()
