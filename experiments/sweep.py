@@ -316,9 +316,10 @@ def check_overridden(cfg: SweepConfig, flags: dict, axes: dict, seeds, path) -> 
 def main(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     check_device_flags(args.cpu_devices, args.distributed, args.coordinator, args.num_processes, args.process_id)
-    if args.print_config:
-        print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
-                          "n_settings": len(cfg.setting_list())}, indent=1))
+    if args.print_config:  # the file --config reads back; what it amounts to on stderr
+        print(json.dumps(cfg.to_dict(), indent=1))
+        print(f"sweep: {len(cfg.setting_list())} setting(s), {len(cfg.learners())} learner(s) with the "
+              "attractor-only twins", file=sys.stderr)
         return 0
     return run(cfg, args.out, resume=args.resume, progress=not args.no_progress,
                plots=not args.no_plots, cpu_devices=args.cpu_devices,

@@ -268,3 +268,19 @@ def test_native_backend_sweep(tmp_path):
     assert all(math.isfinite(float(r["cost"])) for r in rows)
     best = json.loads((tmp_path / "native" / "summary.json").read_text())["best"]
     assert best["swept"]["xi_x"] in (0.005, 0.02) and math.isfinite(best["cost_mean"])
+
+
+def test_print_config_round_trip(tmp_path, capsys):
+    """`sweep --print-config ... > s.json` then `sweep --config s.json --print-config` prints the same sweep."""
+    from saphari_jax import cli
+
+    argv = ["sweep", "--xi-x", "0.01", "0.02", "--seeds", "0", "1", "--rollouts", "15", "--print-config"]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr()
+    assert "2 setting(s)" in printed.err
+    path = tmp_path / "s.json"
+    path.write_text(printed.out)
+    assert cli.main(["sweep", "--config", str(path), "--print-config"]) == 0
+    again = capsys.readouterr()
+    assert again.err.count("\n") == 1 and json.loads(again.out) == json.loads(printed.out)
+    assert json.loads(printed.out)["grid"] == {"xi_x": [0.01, 0.02]}
