@@ -45,6 +45,9 @@ from experiments.sweep_report import print_summary, write_outputs
 
 SWEEPABLE = push.SWEEPABLE
 TOP_KEYS = ("base", "grid", "settings", "seeds")
+# a sweep compares settings with each other, and its twins would more than double its time: off unless
+# `--ablation true` (push, whose claims need them, keeps them on)
+ABLATION_DEFAULT = False
 # what a sweep writes into its folder
 OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", inputs.CKPT)
 
@@ -77,8 +80,9 @@ class SweepConfig:
         return d
 
     def push_config(self, setting: dict | None = None) -> push.PushConfig:
-        """The PushConfig of one setting (base + setting), validated."""
-        d = dict(self.base)
+        """The PushConfig of one setting (base + setting), validated; the attractor-only twins off unless the
+        base turns them on (`ABLATION_DEFAULT`)."""
+        d = {"ablation": ABLATION_DEFAULT, **self.base}
         d.update(setting or {})
         d["seeds"] = self.seed_list()
         return push.PushConfig.from_dict(d).validate()
@@ -222,6 +226,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "as for push --config), \"grid\" (lists of values to cross) or \"settings\" (a list of "
                    "settings), and \"seeds\"; --print-config shows one")
     push.add_config_flags(p, axes=True)  # push's flags; the swept fields take one or more values
+    for a in p._actions:  # a sweep's own default
+        if a.dest == "ablation":
+            a.help = a.help.replace("(default true)", f"(default {str(ABLATION_DEFAULT).lower()} in a sweep)")
     p.add_argument("--zip", action="store_true",
                    help="pair the swept values in order (the first of each, the second of each, ...) instead "
                         "of trying every combination")

@@ -106,8 +106,10 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
 
 
 def test_grid_list_and_groups():
+    plain = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--seeds", "0"))
+    assert plain.ablation_settings() == [] and not any(lab["ablation"] for lab in plain.learners())  # off by default
     cfg = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--noise-model", "psd", "sym_proj",
-                                        "--seeds", "0", "1", "2"))
+                                        "--seeds", "0", "1", "2", "--ablation", "true"))
     labs = [lab for lab in cfg.learners() if not lab["ablation"]]
     assert len(labs) == 12 and [lab["learner"] for lab in labs] == list(range(12))
     assert {(lab["xi_x"], lab["noise_model"]) for lab in labs} == {
@@ -118,7 +120,7 @@ def test_grid_list_and_groups():
     assert [(lab["xi_x"], lab["p_factor"], lab["seed"]) for lab in twins] == [
         (x, 0.0, s) for x in (0.005, 0.01) for s in (0, 1, 2)]
     assert [cfg.twin_of(j) for j in range(len(cfg.all_settings()))] == [4, 4, 5, 5, None, None]
-    held = sweep.config_from_args(_parse("--p-factor", "0", "0.02", "--seeds", "0"))
+    held = sweep.config_from_args(_parse("--p-factor", "0", "0.02", "--seeds", "0", "--ablation", "true"))
     assert held.ablation_settings() == [] and held.twin_of(1) == 0  # the sweep's own p_factor 0 is the twin
     off = sweep.config_from_args(_parse("--xi-x", "0.01", "0.02", "--ablation", "false"))
     assert off.ablation_settings() == [] and off.twin_of(0) is None
