@@ -20,6 +20,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import datetime
+import errno
 import fnmatch
 import functools
 import hashlib
@@ -41,6 +42,9 @@ CKPT = "checkpoint.npz"  # a run's checkpoint in its results folder
 LOCK = ".saphari-lock.json"  # the lock file of a held results folder
 EXIT_REFUSED = 2  # exit code of a refused input (argparse's own)
 EXIT_INTERRUPTED = 130  # exit code after Ctrl-C (128 + SIGINT, the shell's)
+EXIT_NO_ROOM = 1  # exit code when a write fails for want of room or permission (a full disk, a read-only folder)
+# the errors of a write that the machine refused, not the program: one line, never a traceback
+NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG)
 MAX_SEED = 10**9  # random seeds stay int32 (the demonstrations draw from 10000 + seed)
 MAX_CONFIG_BYTES = 1_000_000  # largest --config file
 MAX_CONFIG_DEPTH = 16  # deepest nesting of objects and lists in a --config file
@@ -110,7 +114,9 @@ def one_line_errors(command: str):
 
     Every refusal of a value in this code base is a ValueError naming the value (the
     experiments' `InputError`, the envs' and the maths' own checks), so none shows a
-    traceback; other exceptions (bugs, a full disk) still do. Ctrl-C prints one line
+    traceback; a write the machine refuses (a full disk, a folder made read-only: `NO_ROOM`)
+    prints one line saying what the checkpoint holds (`no_room_line`) and returns 1; other
+    exceptions (bugs) still show theirs. Ctrl-C prints one line
     saying what the checkpoint holds (`interrupted_line`) and returns 130. Folders this
     call came to hold are released when it returns (`releases_holds`).
     """
@@ -128,12 +134,39 @@ def one_line_errors(command: str):
                 held = getattr(e, "held", None) or [h for k, h in _HELD.items() if k not in before]
                 print(f"saphari-jax {command}: {interrupted_line(e, held)}", file=sys.stderr)
                 return EXIT_INTERRUPTED
-            except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, as the shell's tools do
-                with contextlib.suppress(OSError, ValueError, AttributeError):
-                    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-                return 141  # 128 + SIGPIPE
+            except OSError as e:
+                if isinstance(e, BrokenPipeError):
+                    return _quiet_pipe()
+                if e.errno not in NO_ROOM:
+                    raise
+                held = getattr(e, "held", None) or [h for k, h in _HELD.items() if k not in before]
+                print(f"saphari-jax {command}: error: {no_room_line(e, held)}", file=sys.stderr)
+                return EXIT_NO_ROOM
         return run
     return wrap
+
+
+def _quiet_pipe() -> int:
+    """stdout closed early (`| head`): stop quietly, as the shell's tools do."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 141  # 128 + SIGPIPE
+
+
+def no_room_line(e: OSError, held=()) -> str:
+    """The line a write refused by the machine prints: what failed, and what the checkpoint holds."""
+    what = f"cannot write {e.filename}" if e.filename else "a write failed"
+    line = f"{what} ({e.strerror or e})"
+    for h in held:
+        path = os.path.join(h.folder, CKPT)
+        if h.checkpointed and os.path.isfile(path):
+            try:
+                n = updates_done(path)
+            except ValueError:
+                break
+            return (f"{line}; the checkpoint {path} is intact ({n} update(s)): make room or fix the folder, then "
+                    "--resume completes the run")
+    return line
 
 
 def releases_holds(fn):
@@ -144,7 +177,7 @@ def releases_holds(fn):
         before = set(_HELD)
         try:
             return fn(*args, **kwargs)
-        except KeyboardInterrupt as e:  # `interrupted_line` describes the folders it held
+        except (KeyboardInterrupt, OSError) as e:  # `interrupted_line` and `no_room_line` describe the folders
             if not getattr(e, "held", None):
                 e.held = [h for k, h in _HELD.items() if k not in before]
             raise

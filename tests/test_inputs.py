@@ -660,6 +660,42 @@ def test_help_examples_work_in_the_order_typed():
     assert "default 1000; an integer from" not in text
 
 
+# a run whose disk fills while it writes its figures: savefig of learning_curve.png fails as a full disk would
+FULL_DISK_RUN = """
+import errno, sys
+import matplotlib.figure
+save = matplotlib.figure.Figure.savefig
+def full(self, fname, *a, **kw):
+    if str(fname).endswith("learning_curve.png"):
+        raise OSError(errno.ENOSPC, "No space left on device", str(fname))
+    return save(self, fname, *a, **kw)
+matplotlib.figure.Figure.savefig = full
+from saphari_jax import cli
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_full_disk_is_one_line_and_resume_completes(tmp_path, finished):
+    """A write refused for want of room: one line naming the file and the checkpoint, exit 1; the
+    checkpoint stays intact and --resume writes every output."""
+    from experiments import report
+
+    _, tiny, cache = finished
+    out = tmp_path / "out"
+    argv = ["push", "--config", str(tiny), "--out", str(out), "--no-progress", "--no-video"]
+    r = subprocess.run([sys.executable, "-c", FULL_DISK_RUN, *argv], capture_output=True, text=True, timeout=600,
+                       env=_env(cache), cwd=ROOT)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert re.search(r"^saphari-jax push: error: cannot write .*learning_curve.png \(No space left on device\); "
+                     r"the checkpoint .*checkpoint.npz is intact \(2 update\(s\)\): make room or fix the folder, "
+                     r"then --resume completes the run$", lines[-1]), lines
+    assert not (out / "learning_curve.png").exists()
+    r = _cli(argv + ["--resume"], cache)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert all((out / f).is_file() for f in report.PUSH_FILES)
+
+
 def _dead_pid() -> int:
     """The pid of a process that has ended (a fresh `true`, waited for)."""
     p = subprocess.Popen(["true"])
