@@ -206,6 +206,29 @@ def prng_key(where: str, name: str, key) -> None:
         refuse(where, name, key, expected, TypeError if not _has_spec(key) else ValueError)
 
 
+def square(where: str, name: str, x, stacked: bool = True, floating: bool = False, what: str = "") -> tuple:
+    """Checks that `x` is an array of real numbers (..., m, m) (`stacked`) or (m, m); returns its shape."""
+    what = what or ("square matrices (..., m, m)" if stacked else "a square matrix (m, m)")
+    shp = real_array(where, name, x, floating=floating, what=what)
+    if len(shp) < 2 or (not stacked and len(shp) != 2) or shp[-1] != shp[-2] or shp[-1] < 1:
+        refuse(where, name, x, what)
+    return shp
+
+
+def prng_keys(where: str, name: str, keys, n: int | None = None) -> None:
+    """A batch of PRNG keys with a leading axis of `n` (any where None): typed keys of shape (n,)
+    (jax.random.split(key, n)) or raw uint32 keys of shape (n, 2)."""
+    n_text = "n" if n is None else str(n)
+    expected = f"{n_text} PRNG keys (jax.random.split(key, {n_text}))"
+    shp, dt = spec(where, name, keys, expected)
+    if jnp.issubdtype(dt, jax.dtypes.prng_key):
+        ok = len(shp) == 1 and (n is None or shp[0] == n)
+    else:
+        ok = np.dtype(dt) == np.uint32 and len(shp) == 2 and (n is None or shp[0] == n)
+    if not ok:
+        refuse(where, name, keys, expected, TypeError if not _has_spec(keys) else ValueError)
+
+
 def psd(label: str, k: np.ndarray, tol: float = 1e-6) -> None:
     """Refuses stacked matrices k (..., m, m) that are not symmetric PSD within `tol` of their scale."""
     k = np.asarray(k, np.float64)

@@ -47,6 +47,11 @@ def normalise(psi: jax.Array) -> jax.Array:
     return jnp.where(s > 0, psi / jnp.where(s > 0, s, 1.0), 1.0 / p)  # Eq. (8)
 
 
+# the most N x p entries of one basis array (psi and h each hold them, and a rollout's traces more): 1e8
+# float64 entries are 0.8 GB, beyond what a learner of this package holds in memory
+MAX_ENTRIES = 10**8
+
+
 def make_basis(
     n_basis: int,
     duration: float,
@@ -78,6 +83,10 @@ def make_basis(
     chk.real(where, "variance", variance, 0.0, lo_open=True, unit="s^2")
     chk.real(where, "alpha_nu", alpha_nu, 0.0, lo_open=True)
     chk.real(where, "tau", tau, 0.0, lo_open=True)
+    steps = float(duration) / float(dt)
+    if not steps * int(n_basis) <= MAX_ENTRIES:
+        chk.refuse(where, "dt", dt, f"a step that gives at most {MAX_ENTRIES:.0e} entries N p (N = duration / dt "
+                   f"= {steps:.3g} steps of p = {int(n_basis)} functions here; each basis array holds N p floats)")
     n = int(round(duration / dt))
     nu = canonical_phase(jnp.arange(n) * dt, alpha_nu, tau)
     t = phase_to_time(nu, alpha_nu, tau)

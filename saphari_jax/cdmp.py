@@ -31,6 +31,9 @@ class CDMPParams(NamedTuple):
 
 def desired_position(h: jax.Array, theta_x: jax.Array) -> jax.Array:
     """x_d = sum_j h_j theta^X_j: h (p,), theta_x (p, m) -> (m,), eqs. (7), (12)."""
+    (p,) = chk.real_array("desired_position", "h", h, shape=("p",), what="basis activations (p,)")
+    chk.real_array("desired_position", "theta_x", theta_x, shape=(p, "m"),
+                   what=f"attractors (p, m) in m matching h's p = {p}")
     return h @ theta_x  # Eq. (12)
 
 
@@ -41,6 +44,11 @@ def stiffness(h: jax.Array, theta_p: jax.Array) -> jax.Array:
 
 def command(x_d, k, kappa_v, x, xd) -> jax.Array:
     """Impedance command K (x_d - x) - kappa_v xd, (m,) N, eq. (11)."""
+    (m,) = chk.real_array("command", "x_d", x_d, shape=("m",), what="a desired position (m,) in m")
+    chk.real_array("command", "k", k, shape=(m, m), what=f"a stiffness (m, m) in N/m with m = {m} as x_d")
+    chk.real_array("command", "kappa_v", kappa_v, shape=(), what="a damping () in N s/m")
+    for name, v in (("x", x), ("xd", xd)):
+        chk.real_array("command", name, v, shape=(m,), what=f"(m,) with m = {m} as x_d")
     return k @ (x_d - x) - kappa_v * xd  # Eq. (11)
 
 

@@ -33,6 +33,9 @@ def path_cost(q: jax.Array, ctrl: jax.Array, phi: jax.Array) -> jax.Array:
 
     `ctrl` is the control cost 1/2 u^T R u per step; its sum starts at i + 1, eq. (15).
     """
+    (n,) = chk.real_array("path_cost", "q", q, shape=("N",), what="state costs (N,)")
+    chk.real_array("path_cost", "ctrl", ctrl, shape=(n,), what=f"control costs (N,) matching q's N = {n}")
+    chk.real_array("path_cost", "phi", phi, shape=(), what="a terminal cost ()")
     q_to_go = jnp.cumsum(q[::-1])[::-1]
     c_to_go = jnp.cumsum(ctrl[::-1])[::-1]
     c_next = jnp.concatenate([c_to_go[1:], jnp.zeros((1,), ctrl.dtype)])
@@ -41,6 +44,7 @@ def path_cost(q: jax.Array, ctrl: jax.Array, phi: jax.Array) -> jax.Array:
 
 def stiffness_eigenvalues(k: jax.Array) -> jax.Array:
     """Eigenvalues lambda^P_l of the symmetrised stiffness, ascending: (..., m, m) -> (..., m) N/m."""
+    chk.square("stiffness_eigenvalues", "k", k, floating=True, what="square float matrices (..., m, m) in N/m")
     return jnp.linalg.eigvalsh(0.5 * (k + jnp.swapaxes(k, -1, -2)))
 
 

@@ -144,6 +144,11 @@ def probabilities(s: jax.Array, ok: jax.Array, h_lambda: jax.Array) -> jax.Array
     left out of min/max. Where max S = min S every usable row gets the same weight.
     If no row is usable the probabilities are all zero (no update).
     """
+    k, _ = chk.real_array("probabilities", "s", s, shape=("K", "N"), floating=True, what="path costs (K, N)")
+    shp, dt = chk.spec("probabilities", "ok", ok, "a bool array (K,)")
+    if shp != (k,) or np.dtype(dt) != np.bool_:
+        chk.refuse("probabilities", "ok", ok, f"a bool array ({k},), one per row of s")
+    chk.real_values("probabilities", "h_lambda", h_lambda, lo=0.0, lo_open=True, shape=())
     ok = ok[:, None] & jnp.isfinite(s)
     big = jnp.finfo(s.dtype).max
     s_min = jnp.min(jnp.where(ok, s, big), axis=0)
@@ -253,12 +258,31 @@ def cpi2(
                          hyper=hyp, p_scale=p_scale, n_updates=jnp.zeros((), jnp.int32),
                          n_rollouts=jnp.zeros((), jnp.int32), buffer=buf)
 
+    def check_state(where: str, state) -> None:
+        """The shapes and dtypes of a state `init` made for this learner (trace time, no values)."""
+        if not isinstance(state, CPI2State):
+            chk.refuse(where, "state", state, "a CPI2State (learner.init(...))", TypeError)
+        check_param_shapes(where, state.theta, n_basis=p, name="state.theta")
+        m_ = state.theta.theta_x.shape[-1]
+        for name, v in state.hyper._asdict().items():
+            chk.real_array(where, f"state.hyper.{name}", v, shape=(), floating=True,
+                           what="a float scalar (vmap over learners for a sweep)")
+        chk.real_array(where, "state.p_scale", state.p_scale, shape=(p,), floating=True)
+        for name in ("n_updates", "n_rollouts"):
+            shp, dt = chk.spec(where, f"state.{name}", getattr(state, name), "an int ()")
+            if shp != () or np.dtype(dt).kind not in "iu":
+                chk.refuse(where, f"state.{name}", getattr(state, name), "an int ()")
+        chk.real_array(where, "state.buffer.theta_x", state.buffer.theta_x, shape=(n_reuse, n_time, p, m_),
+                       floating=True, what=f"the reused rollouts' attractors (sigma = {n_reuse}, T = {n_time}, p, m)")
+
     def noise_std(state: CPI2State):
         dec = state.hyper.decay ** state.n_updates.astype(state.hyper.decay.dtype)
         return state.hyper.xi_x * dec, state.hyper.p_factor * state.p_scale * dec * mask
 
     def ask(key: jax.Array, state: CPI2State) -> tuple[CDMPParams, CPI2State]:
         """(K - sigma) perturbed parameter sets: theta_x (K-s, T, p, m), theta_p (K-s, T, p, m, m)."""
+        chk.prng_key("CPI2.ask", "key", key)
+        check_state("CPI2.ask", state)
         xi, std_p = noise_std(state)
         th = state.theta
 
@@ -282,6 +306,14 @@ def cpi2(
           q: (K - sigma, N) state costs, ctrl: (K - sigma, N) control costs,
           phi: (K - sigma,) terminal costs (inf / NaN mark a failed rollout).
         """
+        check_state("CPI2.tell", state)
+        if not isinstance(params, CDMPParams):
+            chk.refuse("CPI2.tell", "params", params, "the CDMPParams `ask` returned", TypeError)
+        m_ = state.theta.theta_x.shape[-1]
+        chk.real_array("CPI2.tell", "params.theta_x", params.theta_x, shape=(n_new, n_time, p, m_), floating=True,
+                       what=f"the asked attractors (K - sigma = {n_new}, T = {n_time}, p, m)")
+        chk.real_array("CPI2.tell", "params.theta_p", params.theta_p, shape=(n_new, n_time, p, m_, m_),
+                       floating=True, what=f"the asked stiffness (K - sigma = {n_new}, T = {n_time}, p, m, m)")
         for name, v, shape in (("q", q, (n_new, n_steps)), ("ctrl", ctrl, (n_new, n_steps)), ("phi", phi, (n_new,))):
             chk.real_array("CPI2.tell", name, v, shape=shape, floating=True,
                            what=f"K - sigma = {n_new} rollouts' costs")

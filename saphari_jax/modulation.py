@@ -48,6 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saphari_jax import _checks as chk
+
 # Numerical guards (documented where used).
 _EPS = 1e-12  # floor for norms / divisions that can hit an exact zero
 _GAMMA_EPS = 1e-9  # floor on Gamma - 1 in the multi-obstacle weights (0/0 when two surfaces meet)
@@ -113,6 +115,8 @@ Obstacles = Union[Obstacle, PointCloud, Sequence[Union[Obstacle, PointCloud]]]
 
 def sphere(center, radius, rho=1.0, margin=0.0, velocity=None) -> Obstacle:
     """A sphere of `radius` (m) at `center` (d,), see `Obstacle`."""
+    chk.real_values("sphere", "radius", radius, lo=0.0, lo_open=True, unit="m")
+    _check_shape_args("sphere", rho, margin)
     center = jnp.asarray(center, dtype=float)
     d = center.shape[-1]
     return ellipsoid(center, jnp.full((d,), radius, dtype=float), 1.0, rho, margin, velocity)
@@ -120,6 +124,9 @@ def sphere(center, radius, rho=1.0, margin=0.0, velocity=None) -> Obstacle:
 
 def ellipsoid(center, radii, power=1.0, rho=1.0, margin=0.0, velocity=None, rotation=None) -> Obstacle:
     """A (generalised) ellipsoid; scalars broadcast to (d,). Validate with `validate_obstacle`."""
+    chk.real_values("ellipsoid", "radii", radii, lo=0.0, lo_open=True, unit="m")
+    chk.real_values("ellipsoid", "power", power, lo=1.0)
+    _check_shape_args("ellipsoid", rho, margin)
     center = jnp.asarray(center, dtype=float)
     d = center.shape[-1]
     return Obstacle(
@@ -135,6 +142,9 @@ def ellipsoid(center, radii, power=1.0, rho=1.0, margin=0.0, velocity=None, rota
 
 def point_cloud(points, radius, rho=1.0, tau=0.005, velocity=None) -> PointCloud:
     """A point-cloud obstacle (see `PointCloud`); points: (P, d)."""
+    chk.real_values("point_cloud", "radius", radius, lo=0.0, lo_open=True, unit="m")
+    chk.real_values("point_cloud", "rho", rho, lo=0.0, lo_open=True)
+    chk.real_values("point_cloud", "tau", tau, lo=0.0, lo_open=True)
     points = jnp.asarray(points, dtype=float)
     d = points.shape[-1]
     return PointCloud(
@@ -146,13 +156,34 @@ def point_cloud(points, radius, rho=1.0, tau=0.005, velocity=None) -> PointCloud
     )
 
 
+def _check_shape_args(where: str, rho, margin) -> None:
+    """The reactivity (> 0) and safety margin (>= 0 m) of a constructor, where concrete."""
+    chk.real_values(where, "rho", rho, lo=0.0, lo_open=True)
+    chk.real_values(where, "margin", margin, lo=0.0, unit="m")
+
+
+def _check_point(where: str, obstacles, named: dict) -> int:
+    """`obstacles` a collection of Obstacle / PointCloud, and every array of `named` a point (d,) of
+    their dimension; returns d. Shapes and dtypes only (trace time)."""
+    groups = _as_groups(obstacles) if isinstance(obstacles, (Obstacle, PointCloud, list, tuple)) else None
+    if not groups or not all(isinstance(g, (Obstacle, PointCloud)) for g in groups):
+        chk.refuse(where, "obstacles", obstacles, "an Obstacle, a PointCloud or a non-empty list of them", TypeError)
+    g = groups[0]
+    d = (g.center if isinstance(g, Obstacle) else g.points).shape[-1]
+    for name, v in named.items():
+        chk.real_array(where, name, v, shape=(d,), what=f"a point or vector (d,) with the obstacles' d = {d}")
+    return d
+
+
 def stack(obstacles: Sequence[Obstacle]) -> Obstacle:
     """Stacks same-kind obstacles along a new leading axis K."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *obstacles)
 
 
 def gamma_params(gamma1=0.5, a=1.0, b=1.0) -> GammaParams:
-    """`GammaParams` from scalars (kept as arrays so a sweep never recompiles)."""
+    """`GammaParams` from scalars (kept as arrays so a sweep never recompiles); each > 0."""
+    for name, v in (("gamma1", gamma1), ("a", a), ("b", b)):
+        chk.real_values("gamma_params", name, v, lo=0.0, lo_open=True)
     return GammaParams(*(jnp.asarray(v, dtype=float) for v in (gamma1, a, b)))
 
 
@@ -397,6 +428,8 @@ def obstacle_weights(gamma: jax.Array) -> jax.Array:
 
 def modulation_matrix(obstacles: Obstacles, p: jax.Array, t=0.0) -> jax.Array:
     """M(p) = prod_k M_k(p) with the weights of ref. [3]; p: (d,) m; returns (d, d)."""
+    _check_point("modulation_matrix", obstacles, {"p": p})
+    chk.real_array("modulation_matrix", "t", t, shape=(), what="a time () in s")
     return _modulation_from_frames(frames(obstacles, p, t))[0]
 
 
@@ -433,8 +466,15 @@ def solve_lyapunov(a: jax.Array, q: jax.Array | None = None) -> jax.Array:
     """P solving A^T P + P A = -Q by a Kronecker linear solve; a, q: (d, d) -> P: (d, d).
 
     With row-major vec, vec(A^T P) = (A^T kron I) vec(P) and vec(P A) = (I kron A^T) vec(P).
-    P is positive definite iff A is Hurwitz (and Q > 0); check with `check_hurwitz`.
+    P is positive definite iff A is Hurwitz (and Q > 0): a concrete `a` that is not is refused.
     """
+    (d, _) = chk.square("solve_lyapunov", "a", a, stacked=False, floating=True, what="a float matrix (d, d)")
+    if q is not None:
+        chk.real_array("solve_lyapunov", "q", q, shape=(d, d), floating=True, what=f"a float matrix (d, d), d = {d}")
+    av = chk.values(a)
+    if av is not None and (not np.all(np.isfinite(av)) or np.any(np.linalg.eigvals(av).real >= 0)):
+        chk.refuse("solve_lyapunov", "a", a, "a finite Hurwitz matrix (every eigenvalue with a negative real part); "
+                   "else P is not positive definite")
     d = a.shape[-1]
     q = jnp.eye(d, dtype=a.dtype) if q is None else q
     eye = jnp.eye(d, dtype=a.dtype)
@@ -455,6 +495,8 @@ def check_hurwitz(a) -> None:
 
 def quadratic_lyapunov(p_mat: jax.Array, p_hat: jax.Array) -> Callable[[jax.Array], jax.Array]:
     """V(p) = (p - p_hat)^T P (p - p_hat); returns a function (d,) -> ()."""
+    (d, _) = chk.square("quadratic_lyapunov", "p_mat", p_mat, stacked=False, what="a matrix (d, d)")
+    chk.real_array("quadratic_lyapunov", "p_hat", p_hat, shape=(d,), what=f"a goal (d,) with d = {d} as p_mat")
 
     def v(p):
         e = p - p_hat
@@ -573,6 +615,13 @@ def optimal_velocity(
     Returns:
       (f', info): (d,) m/s and an `OptimalInfo`.
     """
+    where = "optimal_velocity"
+    _check_point(where, obstacles, {"f_p": f_p, "p": p, "grad_v": grad_v, "p_hat": p_hat})
+    if not isinstance(params, GammaParams):
+        chk.refuse(where, "params", params, "a GammaParams (gamma_params(...))", TypeError)
+    chk.choice(where, "constraint", constraint, CONSTRAINTS)
+    chk.real_values(where, "eps_deg", eps_deg, lo=0.0, lo_open=True, shape=())
+    chk.real_values(where, "goal_tol", goal_tol, lo=0.0, unit="m", shape=())
     fr = frames(obstacles, p, t)
     m, v_o = _modulation_from_frames(fr)
     mf = m @ (f_p - v_o) + v_o
@@ -640,6 +689,12 @@ def integrate(field: Callable, p0: jax.Array, dt, n_steps: int, t0=0.0) -> tuple
     Returns:
       (ts, ps): (n_steps + 1,) s and (n_steps + 1, d) m, including the start.
     """
+    if not callable(field):
+        chk.refuse("integrate", "field", field, "a function (t, p) -> p'", TypeError)
+    chk.real_array("integrate", "p0", p0, shape=("d",), floating=True, what="an initial point (d,) of floats in m")
+    chk.real_values("integrate", "dt", dt, lo=0.0, lo_open=True, unit="s", shape=())
+    chk.integer("integrate", "n_steps", n_steps, 0, what="an int >= 0 (RK4 steps; it sets a shape)")
+    chk.real_values("integrate", "t0", t0, unit="s", shape=())
     dt = jnp.asarray(dt, dtype=p0.dtype)
     t0 = jnp.asarray(t0, dtype=p0.dtype)
 

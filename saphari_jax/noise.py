@@ -29,6 +29,8 @@ NOISE_MODELS = ("psd", "sym_proj")
 
 def psd_project(k: jax.Array, floor: float = 0.0) -> jax.Array:
     """Nearest symmetric matrix with eigenvalues >= floor (Frobenius norm): (..., m, m)."""
+    chk.square("psd_project", "k", k, floating=True, what="square float matrices (..., m, m) in N/m")
+    chk.real_values("psd_project", "floor", floor, shape=(), unit="N/m")
     ks = 0.5 * (k + jnp.swapaxes(k, -1, -2))
     lam, vec = jnp.linalg.eigh(ks)
     lam = jnp.maximum(lam, floor)
@@ -38,6 +40,12 @@ def psd_project(k: jax.Array, floor: float = 0.0) -> jax.Array:
 
 def sample_x(key: jax.Array, shape: tuple, xi_x: jax.Array, dtype=None) -> jax.Array:
     """eps^X ~ N(0, xi_x^2 I), shape (..., p, m) in m, eq. (12)."""
+    chk.prng_key("sample_x", "key", key)
+    if not (isinstance(shape, tuple) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
+                                             for n in shape)):
+        chk.refuse("sample_x", "shape", shape, "a tuple of ints >= 0, e.g. (p, m)", TypeError)
+    chk.float_dtype("sample_x", "dtype", dtype)
+    chk.real_values("sample_x", "xi_x", xi_x, lo=0.0, unit="m", dtype=dtype)
     return xi_x * jax.random.normal(key, shape, dtype=dtype)  # Eq. (12)
 
 

@@ -48,6 +48,23 @@ def _hyp(**kw):
     return sj.hyper()._replace(**{k: jnp.asarray(v) for k, v in kw.items()})
 
 
+def _update():
+    env = toy.make_env(duration=0.5, dt=0.01)
+    return sj.make_update(LEARNER, env, B, toy.toy_cost())
+
+
+def _roll():
+    return sj.batched_rollout(toy.make_env(duration=0.5, dt=0.01), sj.cdmp_policy(B), toy.toy_cost())
+
+
+THETA2 = CDMPParams(jnp.zeros((P, 2)), jnp.tile(100.0 * jnp.eye(2), (P, 1, 1)), jnp.asarray(10.0))  # the toy's m
+
+
+def _asked():
+    return LEARNER.ask(KEY, LEARNER.init(THETA2))[0]  # 3 rollouts' parameters
+
+
+SPHERE = sj.sphere(jnp.array([0.3, 0.0, 0.0]), 0.1)
 NOT_PSD = TP.at[2].set(-jnp.eye(M))
 ASYM = TP.at[1, 0, 1].add(10.0)
 
@@ -224,6 +241,93 @@ CASES = [
      "target"),
     ("weights-dtype-int", lambda: sj.pushing_weights(GOAL, dtype=jnp.int32), ValueError, "pushing_weights",
      "dtype"),
+    # CPI2.ask, CPI2.tell's state and params, update
+    ("ask-key-int", lambda: LEARNER.ask(0, LEARNER.init(THETA)), TypeError, "CPI2.ask", "key"),
+    ("ask-key-batch", lambda: LEARNER.ask(jax.random.split(KEY), LEARNER.init(THETA)), ValueError, "CPI2.ask",
+     "key"),
+    ("ask-state-theta", lambda: LEARNER.ask(KEY, THETA), TypeError, "CPI2.ask", "state"),
+    ("ask-state-other-learner", lambda: LEARNER.ask(KEY, sj.cpi2(B, 8, 2).init(THETA)), ValueError, "CPI2.ask",
+     "state.buffer.theta_x"),
+    ("ask-state-batched", lambda: LEARNER.ask(KEY, jax.tree.map(lambda a: jnp.stack([a, a]), LEARNER.init(THETA))),
+     ValueError, "CPI2.ask", "state.theta.theta_x"),
+    ("tell-params-other", lambda: LEARNER.tell(LEARNER.init(THETA), THETA, jnp.zeros((3, N)), jnp.zeros((3, N)),
+                                               jnp.zeros(3)), ValueError, "CPI2.tell", "params.theta_x"),
+    ("update-key-int", lambda: _update()(LEARNER.init(THETA2), toy.toy_weights(), 0), TypeError, "update", "key"),
+    ("update-state-dict", lambda: _update()({}, toy.toy_weights(), KEY), TypeError, "update", "state"),
+    # batched_rollout
+    ("batched_rollout-keys-one", lambda: _roll()(_asked(), toy.toy_weights(), KEY), ValueError, "batched_rollout",
+     "keys"),
+    ("batched_rollout-keys-count", lambda: _roll()(_asked(), toy.toy_weights(), jax.random.split(KEY, 4)),
+     ValueError, "batched_rollout", "policy_params"),
+    ("batched_rollout-keys-int", lambda: _roll()(_asked(), toy.toy_weights(), np.zeros((3, 2), np.int32)),
+     ValueError, "batched_rollout", "keys"),
+    # noise
+    ("sample_x-key-int", lambda: sj.sample_x(0, (P, M), 0.01), TypeError, "sample_x", "key"),
+    ("sample_x-shape-list", lambda: sj.sample_x(KEY, [P, M], 0.01), TypeError, "sample_x", "shape"),
+    ("sample_x-xi_x-negative", lambda: sj.sample_x(KEY, (P, M), -0.01), ValueError, "sample_x", "xi_x"),
+    ("sample_x-dtype-int", lambda: sj.sample_x(KEY, (P, M), 0.01, jnp.int32), ValueError, "sample_x", "dtype"),
+    ("psd_project-vector", lambda: sj.psd_project(jnp.ones(3)), ValueError, "psd_project", "k"),
+    ("psd_project-not-square", lambda: sj.psd_project(jnp.ones((3, 2))), ValueError, "psd_project", "k"),
+    ("psd_project-int", lambda: sj.psd_project(jnp.eye(3, dtype=jnp.int32)), ValueError, "psd_project", "k"),
+    ("psd_project-floor-nan", lambda: sj.psd_project(TP, floor=float("nan")), ValueError, "psd_project", "floor"),
+    # costs
+    ("stiffness_eigenvalues-not-square", lambda: sj.stiffness_eigenvalues(jnp.ones((2, 3))), ValueError,
+     "stiffness_eigenvalues", "k"),
+    ("stiffness_eigenvalues-str", lambda: sj.stiffness_eigenvalues("K"), TypeError, "stiffness_eigenvalues", "k"),
+    ("path_cost-q-2d", lambda: sj.path_cost(jnp.zeros((2, N)), jnp.zeros(N), 0.0), ValueError, "path_cost", "q"),
+    ("path_cost-ctrl-length", lambda: sj.path_cost(jnp.zeros(N), jnp.zeros(N - 1), 0.0), ValueError, "path_cost",
+     "ctrl"),
+    ("path_cost-phi-vector", lambda: sj.path_cost(jnp.zeros(N), jnp.zeros(N), jnp.zeros(2)), ValueError,
+     "path_cost", "phi"),
+    ("probabilities-ok-int", lambda: sj.probabilities(jnp.zeros((4, N)), jnp.ones(4, jnp.int32), 10.0), ValueError,
+     "probabilities", "ok"),
+    ("probabilities-ok-length", lambda: sj.probabilities(jnp.zeros((4, N)), jnp.ones(3, bool), 10.0), ValueError,
+     "probabilities", "ok"),
+    ("probabilities-s-1d", lambda: sj.probabilities(jnp.zeros(4), jnp.ones(4, bool), 10.0), ValueError,
+     "probabilities", "s"),
+    ("probabilities-h_lambda-zero", lambda: sj.probabilities(jnp.zeros((4, N)), jnp.ones(4, bool), 0.0), ValueError,
+     "probabilities", "h_lambda"),
+    # cdmp
+    ("desired_position-h-2d", lambda: sj.desired_position(B.h, TX), ValueError, "desired_position", "h"),
+    ("desired_position-theta_x-p", lambda: sj.desired_position(B.h[0], jnp.zeros((P + 1, M))), ValueError,
+     "desired_position", "theta_x"),
+    ("command-k-shape", lambda: sj.command(X0, jnp.eye(2), 10.0, X0, X0), ValueError, "command", "k"),
+    ("command-x-shape", lambda: sj.command(X0, jnp.eye(M), 10.0, X0[:2], X0), ValueError, "command", "x"),
+    ("command-kappa_v-vector", lambda: sj.command(X0, jnp.eye(M), jnp.ones(M), X0, X0), ValueError, "command",
+     "kappa_v"),
+    # modulation
+    ("solve_lyapunov-not-square", lambda: sj.solve_lyapunov(jnp.ones((3, 2))), ValueError, "solve_lyapunov", "a"),
+    ("solve_lyapunov-not-hurwitz", lambda: sj.solve_lyapunov(jnp.eye(3)), ValueError, "solve_lyapunov", "a"),
+    ("solve_lyapunov-q-shape", lambda: sj.solve_lyapunov(-jnp.eye(3), jnp.eye(2)), ValueError, "solve_lyapunov",
+     "q"),
+    ("quadratic_lyapunov-p_hat-shape", lambda: sj.quadratic_lyapunov(jnp.eye(3), jnp.zeros(2)), ValueError,
+     "quadratic_lyapunov", "p_hat"),
+    ("modulation_matrix-p-shape", lambda: sj.modulation_matrix(SPHERE, jnp.zeros(2)), ValueError,
+     "modulation_matrix", "p"),
+    ("modulation_matrix-obstacles-dict", lambda: sj.modulation_matrix({"center": 0}, jnp.zeros(3)), TypeError,
+     "modulation_matrix", "obstacles"),
+    ("optimal_velocity-grad_v-shape", lambda: sj.optimal_velocity(X0, SPHERE, XG, jnp.zeros(2), X0,
+                                                                  sj.gamma_params()), ValueError,
+     "optimal_velocity", "grad_v"),
+    ("optimal_velocity-constraint", lambda: sj.optimal_velocity(X0, SPHERE, XG, X0, X0, sj.gamma_params(),
+                                                                constraint="hard"), ValueError,
+     "optimal_velocity", "constraint"),
+    ("optimal_velocity-params-tuple", lambda: sj.optimal_velocity(X0, SPHERE, XG, X0, X0, (0.5, 1.0, 1.0)),
+     TypeError, "optimal_velocity", "params"),
+    ("sphere-radius-negative", lambda: sj.sphere(X0, -0.1), ValueError, "sphere", "radius"),
+    ("ellipsoid-radii-zero", lambda: sj.ellipsoid(X0, [0.1, 0.0, 0.1]), ValueError, "ellipsoid", "radii"),
+    ("gamma_params-gamma1-zero", lambda: sj.gamma_params(gamma1=0.0), ValueError, "gamma_params", "gamma1"),
+    ("gamma_params-b-negative", lambda: sj.gamma_params(b=-1.0), ValueError, "gamma_params", "b"),
+    ("integrate-n_steps-negative", lambda: sj.integrate(lambda t, p: -p, X0, 0.01, -1), ValueError, "integrate",
+     "n_steps"),
+    ("integrate-n_steps-float", lambda: sj.integrate(lambda t, p: -p, X0, 0.01, 10.0), TypeError, "integrate",
+     "n_steps"),
+    ("integrate-dt-zero", lambda: sj.integrate(lambda t, p: -p, X0, 0.0, 10), ValueError, "integrate", "dt"),
+    ("integrate-p0-2d", lambda: sj.integrate(lambda t, p: -p, jnp.zeros((2, 3)), 0.01, 10), ValueError,
+     "integrate", "p0"),
+    # make_basis: its arrays bounded by memory
+    ("basis-too-many-steps", lambda: sj.make_basis(10, 1e5, 1e-6, 0.3), ValueError, "make_basis", "dt"),
+    ("basis-steps-overflow", lambda: sj.make_basis(10, 1e300, 1e-300, 0.3), ValueError, "make_basis", "dt"),
     # the toy env
     ("toy-dt-zero", lambda: toy.make_env(dt=0.0), ValueError, "toy.make_env", "dt"),
     ("toy-duration-below-dt", lambda: toy.make_env(duration=0.001), ValueError, "toy.make_env", "duration"),
@@ -274,6 +378,21 @@ def test_case_ids_are_unique():
     lambda: toy.make_env(duration=0.01, dt=0.01, n_substeps=np.int64(1)),
     lambda: sj.synthetic_demos(jax.random.PRNGKey(1), np.arange(5) * 0.01, np.zeros(2), [0.1, 0.0], t_start=0,
                                t_move=np.float64(0.05), timing_jitter=0, lateral_std=0, tremor_std=0),
+    lambda: LEARNER.ask(jax.random.PRNGKey(0), LEARNER.init(THETA)),
+    lambda: _roll()(_asked(), toy.toy_weights(), jax.random.split(KEY, 3)),
+    lambda: _roll()(_asked(), toy.toy_weights(), jax.random.key_data(jax.random.split(KEY, 3))),
+    lambda: _update()(LEARNER.init(THETA2), toy.toy_weights(), jax.random.PRNGKey(3)),
+    lambda: sj.sample_x(KEY, (), 0, np.float32),
+    lambda: sj.psd_project(np.eye(2)),
+    lambda: sj.stiffness_eigenvalues(TP),
+    lambda: sj.path_cost(np.zeros(N, np.float32), np.zeros(N, np.float32), np.float32(1.0)),
+    lambda: sj.probabilities(jnp.full((4, N), jnp.inf), jnp.zeros(4, bool), np.int64(3)),
+    lambda: sj.command(X0, np.eye(M, dtype=np.int32), 0, X0, X0),
+    lambda: sj.solve_lyapunov(np.array([[-1.0, 0.0], [0.0, -2.0]], np.float32), np.eye(2, dtype=np.float32)),
+    lambda: sj.modulation_matrix([SPHERE, sj.point_cloud(np.ones((4, 3)), 0.05)], XG, t=1.0),
+    lambda: sj.integrate(lambda t, p: -p, X0, 0.01, 0),
+    lambda: sj.gamma_params(1e-3, 2, np.float32(0.5)),
+    lambda: sj.ellipsoid(X0, [0.1, 0.2, 0.3], power=2.0, margin=0),
 ])
 def test_right_arguments_are_accepted(call):
     call()
@@ -303,3 +422,15 @@ def test_checks_add_nothing_to_the_jitted_program():
     assert str(checked) == str(plain)
     raw = jax.make_jaxpr(lambda x: CPI2Hyper(x, x, x, x))(jnp.asarray(0.5))
     assert str(jax.make_jaxpr(lambda x: sj.hyper(x, x, x, x))(jnp.asarray(0.5))) == str(raw)
+
+
+def test_new_checks_add_nothing_to_the_jitted_program():
+    """The checks of the per-step maths run at trace time: their programs are those of the bare formulas."""
+    k, x = jnp.eye(M), jnp.ones(M)
+    assert str(jax.make_jaxpr(sj.command)(X0, k, 10.0, x, x)) == str(
+        jax.make_jaxpr(lambda xd_, k_, kv, x_, xd: k_ @ (xd_ - x_) - kv * xd)(X0, k, 10.0, x, x))
+    assert str(jax.make_jaxpr(sj.desired_position)(B.h[0], TX)) == str(jax.make_jaxpr(lambda h, t: h @ t)(B.h[0], TX))
+    q = jnp.ones(N)
+    traced = jax.jit(lambda s, hl: sj.probabilities(s, jnp.ones(4, bool), hl))(jnp.zeros((4, N)), -1.0)
+    assert traced.shape == (4, N)  # a traced h_lambda: its shape checked, never its value
+    np.testing.assert_array_equal(jax.jit(sj.path_cost)(q, q, 0.0), sj.path_cost(q, q, 0.0))

@@ -358,13 +358,17 @@ def test_degenerate_grad_v_parallel_to_normal_is_finite():
 @pytest.mark.parametrize(
     "make, field",
     [
-        (lambda: mod.sphere([0, 0, 0], -0.1), "Obstacle.radii"),
-        (lambda: mod.sphere([0, 0, 0], 0.1, rho=0.0), "Obstacle.rho"),
-        (lambda: mod.sphere([0, 0, 0], 0.1, margin=-1.0), "Obstacle.margin"),
-        (lambda: mod.ellipsoid([0, 0, 0], 0.1, power=0.5), "Obstacle.power"),
+        # a concrete wrong scalar is refused by the constructor already, naming its argument
+        (lambda: mod.sphere([0, 0, 0], -0.1), "^sphere: radius="),
+        (lambda: mod.sphere([0, 0, 0], 0.1, rho=0.0), "^sphere: rho="),
+        (lambda: mod.sphere([0, 0, 0], 0.1, margin=-1.0), "^sphere: margin="),
+        (lambda: mod.ellipsoid([0, 0, 0], 0.1, power=0.5), "^ellipsoid: power="),
+        (lambda: mod.sphere([0, 0, 0], 0.1)._replace(radii=-0.1 * jnp.ones(3)), "Obstacle.radii"),
+        (lambda: mod.sphere([0, 0, 0], 0.1)._replace(rho=jnp.asarray(0.0)), "Obstacle.rho"),
         (lambda: mod.sphere([0, 0, 0], 0.1)._replace(velocity=jnp.zeros(2)), "Obstacle.velocity"),
         (lambda: mod.sphere([0, 0, 0], 0.1)._replace(rotation=2 * jnp.eye(3)), "Obstacle.rotation"),
-        (lambda: mod.point_cloud(np.zeros((4, 3)), -0.1), "PointCloud.radius"),
+        (lambda: mod.point_cloud(np.zeros((4, 3)), -0.1), "^point_cloud: radius="),
+        (lambda: mod.point_cloud(np.zeros((4, 3)), 0.1)._replace(radius=jnp.asarray(-0.1)), "PointCloud.radius"),
         (lambda: mod.point_cloud(np.zeros(3), 0.1), "PointCloud.points"),
     ],
 )

@@ -10,6 +10,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from saphari_jax import _checks as chk
 from saphari_jax.cdmp import CDMPParams, cdmp_policy
 from saphari_jax.cpi2 import CPI2, CPI2Info, CPI2State
 from saphari_jax.basis import Basis
@@ -91,6 +92,10 @@ def make_update(learner: CPI2, env: Env, basis: Basis, cost: Cost, evaluate: boo
     roll = jax.vmap(lambda pp, cp, k: rollout(env, policy, cost, pp, cp, k), in_axes=(0, None, 0))
 
     def update(state: CPI2State, cost_params: Any, key: jax.Array):
+        if not isinstance(state, CPI2State):
+            chk.refuse("update", "state", state, "a CPI2State (learner.init(...)); vmap update over learners",
+                       TypeError)
+        chk.prng_key("update", "key", key)
         params, state, batch, keys = ask_batch(learner, state, key, evaluate)
         return tell_batch(learner, state, params, roll(batch, cost_params, keys), evaluate)
 

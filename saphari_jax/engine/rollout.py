@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 
+from saphari_jax import _checks as chk
 from saphari_jax.types import Action, Cost, Env, Obs, Policy, RolloutResult, Trace  # noqa: F401  (re-exported)
 
 
@@ -120,4 +121,18 @@ def batched_rollout(
     def one(pp, cp, key):
         return rollout(env, policy, cost, pp, cp, key, trace=trace)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None, 0)))
+    run = jax.jit(jax.vmap(one, in_axes=(0, None, 0)))
+
+    def batched(policy_params, cost_params, keys):
+        """K rollouts; the K of `keys` and of every leaf of `policy_params` checked before the jitted call."""
+        shp, _ = chk.spec("batched_rollout", "keys", keys, "K PRNG keys (jax.random.split(key, K))")
+        chk.prng_keys("batched_rollout", "keys", keys, shp[0] if shp else None)
+        k = shp[0]
+        for path, leaf in jax.tree_util.tree_flatten_with_path(policy_params)[0]:
+            name = "policy_params" + jax.tree_util.keystr(path)
+            lshp, _ = chk.spec("batched_rollout", name, leaf)
+            if not lshp or lshp[0] != k:
+                chk.refuse("batched_rollout", name, leaf, f"a leading axis of K = {k} rollouts, as keys")
+        return run(policy_params, cost_params, keys)
+
+    return batched
