@@ -37,6 +37,15 @@ def _cell(c) -> str:
     return re.sub(r"(?<!\\)\|", r"\\|", str(c))
 
 
+def _mean_ci(t: dict) -> str:
+    """A setting's final cost and its 95 % CI: [lo, hi] (bootstrap) where the summary holds an interval,
+    else the half-width (Student's t) it holds."""
+    ci = t["cost_ci95"]
+    if isinstance(ci, list):
+        return f"{t['cost_mean']:.3g} ({ci[0]:.3g} to {ci[1]:.3g}, bootstrap)"
+    return f"{t['cost_mean']:.3g} ± {ci:.2g}"
+
+
 def _md(head: list[str], rows: list[list]) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in rows]
@@ -144,7 +153,7 @@ def no_bypass() -> str:
         n = len(t["seeds"])
         rows.append([t["swept"]["xi_x"], n, f"{t['n_box_short']} of {n}", f"{t['box_dist_max'] * 100:.1f}",
                      f"{t['window_speed_err_initial']:.4f} → {t['window_speed_err_mean']:.4f}",
-                     f"{t['cost_mean']:.3g} ± {t['cost_ci95']:.2g}", f"{t['improvement_mean']:.2f}×"])
+                     _mean_ci(t), f"{t['improvement_mean']:.2f}×"])
     return _md(["ξ_x [m]", "learners", "leave the box > 10 cm short", "box from its goal, worst [cm]",
                 "window \\|v₂ − 0.1\\| [m/s]", "final cost (95 % CI)", "cost ratio"], rows) + (
         f"\n\n{s['n_learners']} learners, {s['timing_s']['total_s']:.0f} s in all.")

@@ -16,8 +16,13 @@ from experiments.push import SWEEPABLE
 BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 
 
-def _ci95(x: np.ndarray) -> float:
-    return float(report.ci95(np.asarray(x, float)))
+def _ci95(x) -> list | None:
+    """[lo, hi]: the 95 % CI of the mean over random seeds that final_cost.png draws (percentile bootstrap,
+    `report.bootstrap_ci`), so the summary and the figure give one interval; None for fewer than 2 seeds or
+    a non-finite cost."""
+    x = np.asarray(x, float)
+    ci = report.bootstrap_ci(x) if np.all(np.isfinite(x)) else None
+    return None if ci is None else [float(ci[0]), float(ci[1])]
 
 
 def noise_axis(settings: list[dict]) -> str:
@@ -247,7 +252,10 @@ def print_summary(summary: dict, out: str, wrote: bool = True) -> None:
     b, rob = summary["best"], summary["best_robustness"]
     t = summary["timing_s"]
     n = summary["n_seeds"]
-    spread = (f"± {_f(rob['cost_ci95'], '.3g')} (95 % CI, Student's t), std {_f(rob['cost_std_over_seeds'], '.3g')} "
+    ci = rob["cost_ci95"]
+    ci = (f"95 % CI {ci[0]:.4g} to {ci[1]:.4g} (bootstrap, as in final_cost.png)" if isinstance(ci, list)
+          else f"± {_f(ci, '.3g')} (95 % CI, Student's t)" if isinstance(ci, (int, float)) else "95 % CI n/a")
+    spread = (f"{ci}, std {_f(rob['cost_std_over_seeds'], '.3g')} "
               f"over random seeds, worst random seed {_f(rob['worst_seed_cost'], '.4g')}, rank per random seed "
               f"{rob['rank_per_seed']}" if n > 1 else "(1 random seed: no spread)")
     print(f"sweep: {summary['n_learners']} learners ({summary['n_settings']} settings x "

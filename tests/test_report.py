@@ -175,7 +175,8 @@ def test_help_ends_with_examples_and_shows_plain_choices(capsys):
 def test_progress_bar_figures_are_named():
     from saphari_jax.engine import parallel
 
-    assert parallel.cost_text([3.0, 1.0], 2) == "noise-free cost: mean 2, best 1 (2 learners)"
+    assert parallel.cost_text([3.0, 1.0], 2) == ("noise-free cost: mean 2, best 1 (all 2 learners, any "
+                                                 "attractor-only twins included)")
     assert "none finite" in parallel.cost_text([], 4)
 
 

@@ -286,3 +286,20 @@ def test_print_config_round_trip(tmp_path, capsys):
     again = capsys.readouterr()
     assert again.err.count("\n") == 1 and json.loads(again.out) == json.loads(printed.out)
     assert json.loads(printed.out)["grid"] == {"xi_x": [0.01, 0.02]}
+
+
+def test_summary_and_figure_give_one_interval():
+    """The summary's 95 % CI of a setting's final cost is the band final_cost.png draws for it."""
+    from matplotlib.figure import Figure
+
+    from experiments import sweep_report
+
+    finals = np.array([3.1e7, 2.9e7, 3.6e7, 3.0e7, 3.3e7])
+    ci = sweep_report._ci95(finals)
+    ax = Figure().subplots()
+    sweep_report._band(ax, [0.01], finals[:, None], "C0", "", len(finals), points=True)
+    (band,) = [c for c in ax.collections if c.get_label().endswith("(bootstrap)")]
+    ys = band.get_paths()[0].vertices[:, 1]
+    assert ci[0] < np.mean(finals) < ci[1]
+    np.testing.assert_allclose([ys.min(), ys.max()], ci, rtol=1e-12)
+    assert sweep_report._ci95(finals[:1]) is None and sweep_report._ci95(np.r_[finals, np.inf]) is None

@@ -350,11 +350,12 @@ BAR_FORMAT = "{desc}: {n_fmt}/{total_fmt} |{bar}| {elapsed}, {remaining} left{po
 
 
 def cost_text(costs: list, n: int) -> str:
-    """The bar's figures: the noise-free cost of the current policies, mean and best over learners."""
+    """The bar's figures: the noise-free cost of the current policies, mean and best over every learner
+    of the run, the attractor-only twins among them (a summary's figures cover the configured ones)."""
     if not costs:
-        return f"noise-free cost: none finite ({n} learners)"
-    return (f"noise-free cost: mean {np.mean(costs):.3g}, best {min(costs):.3g} ({len(costs)} "
-            f"learner{'s' if len(costs) != 1 else ''})")
+        return f"noise-free cost: none finite (all {n} learners, any attractor-only twins included)"
+    return (f"noise-free cost: mean {np.mean(costs):.3g}, best {min(costs):.3g} (all {len(costs)} "
+            f"learner{'s' if len(costs) != 1 else ''}, any attractor-only twins included)")
 
 
 def _restart_clock(bar, n_done: int, desc: str) -> None:
