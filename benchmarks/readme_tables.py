@@ -247,7 +247,20 @@ def gpu_preset() -> str:
                 f"check ({1e3 * d['rows'][0]['tolerance_m']:.0f} mm)"], rows) + f"\n\n(measured on {d['machine']})"
 
 
-TABLES = {f.__name__: f for f in (gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
+def durations() -> str:
+    """How long the committed default reproduction took, from its metrics.json (`push_native`)."""
+    m = _load(PUSH / "push_native" / "metrics.json")
+    if m is None:
+        return "(no result file: run `python -m benchmarks.pushing_results --only push_native`)"
+    t, sw, c = m["timing_s"], m.get("software", {}), m["config"]
+    cores = sw.get("cpu_cores")
+    where = f"{cores} CPU cores" if cores else "a machine whose core count the file does not record"
+    return (f"The default reproduction (`benchmarks/results/pushing/push_native/`: {len(c['seeds'])} random "
+            f"seeds, {c['total_rollouts']} rollouts, backend {c['backend']}) took {t['total_s'] / 60:.1f} min in "
+            f"all on {where}, {t['run_s'] / 60:.1f} min of it learning ({t['updates_timed']} timed updates).")
+
+
+TABLES = {f.__name__: f for f in (durations, gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
                                   warm_start, stiffness_probe, stiffness_scaled, stiffness_randomised)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 

@@ -51,7 +51,10 @@ def software(extra: tuple = ()) -> dict:
     import platform
     from importlib import metadata
 
-    out = {"python": platform.python_version(), "machine": platform.machine()}
+    import os
+
+    # the cores a duration was measured on
+    out = {"python": platform.python_version(), "machine": platform.machine(), "cpu_cores": os.cpu_count()}
     for name in SOFTWARE + tuple(extra):
         try:
             out[name] = metadata.version(name)
