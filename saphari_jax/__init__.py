@@ -10,6 +10,12 @@ rollout and learning loop are pure JAX; `envs` and `engine.native` load when fir
 
 import importlib
 
+from saphari_jax import _start
+
+# Ctrl-C while the command line's imports load ends it in one line (`saphari_jax._start`)
+if _start.command_line_starting():
+    _start.exit_interrupted_while_starting(True)
+
 from saphari_jax.basis import Basis, canonical_phase, make_basis, phase_to_time
 from saphari_jax.cdmp import (CDMPParams, cdmp_policy, command, command_eq6, desired_path,
                               desired_position, stiffness, validate_params)

@@ -12,6 +12,7 @@ import importlib
 import os
 import sys
 
+from saphari_jax._start import command_line_starting, exit_interrupted_while_starting
 from saphari_jax.config import refuse_repeats, strip_given
 
 # subcommand -> (module under experiments/ with add_arguments(parser) and main(args) -> int, one-line
@@ -168,8 +169,15 @@ def _main(argv) -> int:
     gl = mujoco_gl_error()
     if gl is not None and not any(a in ("-h", "--help") for a in argv):
         return _refuse(gl)
+    starting = command_line_starting()
     with _mujoco_gl_off() if gl is not None else contextlib.nullcontext():  # --help needs no OpenGL
-        mods = {name: importlib.import_module(f"experiments.{mod}") for name, (mod, _) in COMMANDS.items()}
+        if starting:
+            exit_interrupted_while_starting(True)
+        try:
+            mods = {name: importlib.import_module(f"experiments.{mod}") for name, (mod, _) in COMMANDS.items()}
+        finally:
+            if starting:
+                exit_interrupted_while_starting(False)
         parser = ArgumentParser(prog="saphari-jax", description="C-PI2 and DS modulation of SAPHARI D6.2.1 in JAX "
                                 "and MuJoCo: pick a command", epilog=EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)

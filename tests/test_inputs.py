@@ -696,6 +696,30 @@ def test_full_disk_is_one_line_and_resume_completes(tmp_path, finished):
     assert all((out / f).is_file() for f in report.PUSH_FILES)
 
 
+@pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])
+def test_ctrl_c_while_the_modules_load(delay, tmp_path):
+    """Ctrl-C in the first seconds, while JAX and the commands load: one line, exit 130, never a traceback
+    (nor a KeyboardInterrupt that JAX swallows, after which the command would go on)."""
+    p = subprocess.Popen(CLI + ["push", "--print-config"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=_env(tmp_path / "cache"), cwd=tmp_path)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    lines = [line for line in err.splitlines() if line.strip()]
+    if p.returncode == 0 and delay >= 1.0 and not err:  # a machine that loaded everything sooner
+        pytest.skip("the command ended before the signal")
+    assert p.returncode == 130 and "Traceback" not in err and "Exception ignored" not in err, (p.returncode, err)
+    assert len(lines) == 1 and re.fullmatch(r"saphari-jax( push)?: interrupted", lines[0]), err
+    assert out == ""
+
+
+def test_importing_the_package_leaves_ctrl_c_alone():
+    """A program importing saphari_jax keeps Python's own KeyboardInterrupt."""
+    code = "import signal, saphari_jax; assert signal.getsignal(signal.SIGINT) is signal.default_int_handler"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+
+
 def _dead_pid() -> int:
     """The pid of a process that has ended (a fresh `true`, waited for)."""
     p = subprocess.Popen(["true"])
