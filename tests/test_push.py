@@ -7,11 +7,13 @@ import signal
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from experiments import inputs, push
+from saphari_jax.cdmp import CDMPParams
 from saphari_jax.engine import checkpoint
 
 # a small but complete run: 1 seed, 2 s of pushing, 20 rollouts (4 tells)
@@ -47,15 +49,22 @@ def test_cli_config_errors_are_one_line(capsys):
     assert json.loads(capsys.readouterr().out)["physics"] == {"box_joint": "upright"}
 
 
+class _Learned(NamedTuple):
+    theta: CDMPParams  # a learner state's parameters, keyed .theta.* as in a run's checkpoint
+
+
+LEARNED = _Learned(CDMPParams(np.zeros((1, 10, 3)), np.tile(400.0 * np.eye(3), (1, 10, 1, 1)), np.full(1, 40.0)))
+
+
 def test_results_folder_guard(tmp_path):
     cfg = push.PushConfig.from_dict(TINY).validate().to_dict()
     other = dict(cfg, xi_x=0.5)
-    checkpoint.save(str(tmp_path / inputs.CKPT), {"a": np.zeros(2)},
+    checkpoint.save(str(tmp_path / inputs.CKPT), LEARNED,
                     meta={"config_hash": inputs.config_hash(other), "n_done": 1, "rows": []})
     before = (tmp_path / inputs.CKPT).read_bytes()
     with pytest.raises(ValueError, match="another run"):
         inputs.prepare_folder(str(tmp_path), cfg, resume=True)
-    checkpoint.save(str(tmp_path / inputs.CKPT), {"a": np.zeros(2)},
+    checkpoint.save(str(tmp_path / inputs.CKPT), LEARNED,
                     meta={"config_hash": inputs.config_hash(cfg), "n_done": 1, "rows": []})
     with pytest.raises(ValueError, match="--resume"):
         inputs.prepare_folder(str(tmp_path), cfg, resume=False)
@@ -68,7 +77,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     path = str(tmp_path / "c.npz")
     checkpoint.save(path, tree, meta={"k": 1})
     out, meta = checkpoint.load(path, tree)
-    assert meta == {"k": 1}
+    assert meta == {"k": 1, "digest": checkpoint.digest(checkpoint._flat(tree), {"k": 1})}
     np.testing.assert_array_equal(out["y"][0], tree["y"][0])
     with pytest.raises(ValueError, match="shape"):
         checkpoint.load(path, {"x": np.arange(4.0), "y": tree["y"]})
