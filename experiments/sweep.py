@@ -45,6 +45,9 @@ from experiments.sweep_report import print_summary, write_outputs
 
 SWEEPABLE = push.SWEEPABLE
 TOP_KEYS = ("base", "grid", "settings", "seeds")
+# a sweep compares settings with each other, and its twins would more than double its time: off unless
+# `--ablation true` (push, whose claims need them, keeps them on)
+ABLATION_DEFAULT = False
 # what a sweep writes into its folder
 OUTPUTS = ("results.csv", "summary.json", "config.json", "learning_curves.png", "final_cost.png", inputs.CKPT)
 
@@ -77,8 +80,9 @@ class SweepConfig:
         return d
 
     def push_config(self, setting: dict | None = None) -> push.PushConfig:
-        """The PushConfig of one setting (base + setting), validated."""
-        d = dict(self.base)
+        """The PushConfig of one setting (base + setting), validated; the attractor-only twins off unless the
+        base turns them on (`ABLATION_DEFAULT`)."""
+        d = {"ablation": ABLATION_DEFAULT, **self.base}
         d.update(setting or {})
         d["seeds"] = self.seed_list()
         return push.PushConfig.from_dict(d).validate()
@@ -206,7 +210,7 @@ EXAMPLES = """examples:
       every combination: 4 settings x 5 random seeds
   saphari-jax sweep --xi-x 0.01 0.04 --p-factor 0.01 0.02 --zip
       in pairs: (0.01, 0.01) and (0.04, 0.02)
-  saphari-jax sweep --xi-x 0.01 0.02 --seeds 0 1 --rollouts 15 --out results/try
+  saphari-jax sweep --xi-x 0.01 0.02 --seeds 0 1 --rollouts 15 --out results/try_sweep
       a quick try (about a minute)
   saphari-jax sweep --print-config --xi-x 0.01 0.02 > sweep.json
   saphari-jax sweep --config sweep.json --out results/mine
@@ -222,6 +226,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "as for push --config), \"grid\" (lists of values to cross) or \"settings\" (a list of "
                    "settings), and \"seeds\"; --print-config shows one")
     push.add_config_flags(p, axes=True)  # push's flags; the swept fields take one or more values
+    for a in p._actions:  # a sweep's own default
+        if a.dest == "ablation":
+            a.help = a.help.replace("(default true)", f"(default {str(ABLATION_DEFAULT).lower()} in a sweep)")
     p.add_argument("--zip", action="store_true",
                    help="pair the swept values in order (the first of each, the second of each, ...) instead "
                         "of trying every combination")
@@ -252,11 +259,12 @@ def config_from_args(args) -> SweepConfig:
     A swept field's flag (`--xi-x 0.01 0.02`) is a grid axis; any other PushConfig flag sets
     the base; `--seeds` sets the sweep's seeds.
     """
-    d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config else {}
+    d = inputs.read_json_object(args.config, f"sweep keys {list(TOP_KEYS)}") if args.config is not None else {}
     cfg = SweepConfig.from_dict(d)
     flags = push.flag_values(args)
     seeds = flags.pop("seeds", None)
     axes = {k: list(flags.pop(k)) for k in SWEEPABLE if k in flags}
+    check_overridden(cfg, flags, axes, seeds, args.config)
     if isinstance(cfg.base, dict):  # anything else is refused by validate
         base = dict(cfg.base)
         given = set()
@@ -292,13 +300,33 @@ def config_from_args(args) -> SweepConfig:
     return cfg.validate()
 
 
+def check_overridden(cfg: SweepConfig, flags: dict, axes: dict, seeds, path) -> None:
+    """Checks the values of the --config file that flags replace, as if no flag replaced them: a bad value
+    in the file is refused even where the command line sets that field (`config.check`'s ranges)."""
+    from saphari_jax import config
+
+    where = f"sweep config {path!r}: "
+    specs = config.settings(push.PushConfig)
+    base = cfg.base if isinstance(cfg.base, dict) else {}
+    replaced = [(f"base.{k}", k, base[k]) for k in [*flags, *axes] if k in base and k in specs]
+    replaced += [(f"grid[{k!r}]", k, v) for k in axes if isinstance(cfg.grid, dict) and k in cfg.grid
+                 for v in (cfg.grid[k] if isinstance(cfg.grid[k], (list, tuple)) else [cfg.grid[k]])]
+    if seeds is not None and cfg.seeds is not None:
+        replaced.append(("seeds", "seeds", list(cfg.seeds) if isinstance(cfg.seeds, tuple) else cfg.seeds))
+    for label, k, v in replaced:
+        if not specs[k].ok(tuple(v) if isinstance(v, list) and specs[k].kind in ("ints", "reals") else v):
+            config.refuse(label, v, specs[k].allowed() + " (the flag replaces it, but the file's value is "
+                          "checked too)", prefix=where)
+
+
 @inputs.one_line_errors("sweep")
 def main(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     check_device_flags(args.cpu_devices, args.distributed, args.coordinator, args.num_processes, args.process_id)
-    if args.print_config:
-        print(json.dumps({"sweep": cfg.to_dict(), "n_learners": len(cfg.learners()),
-                          "n_settings": len(cfg.setting_list())}, indent=1))
+    if args.print_config:  # the file --config reads back; what it amounts to on stderr
+        print(json.dumps(cfg.to_dict(), indent=1))
+        print(f"sweep: {len(cfg.setting_list())} setting(s), {len(cfg.learners())} learner(s) with the "
+              "attractor-only twins", file=sys.stderr)
         return 0
     from saphari_jax.engine import parallel
 
@@ -319,7 +347,38 @@ def check_device_flags(cpu_devices=None, distributed=False, coordinator=None, nu
     for flag, v, lo, hi in (("--cpu-devices", cpu_devices, 1, 4096), ("--num-processes", num_processes, 1, 100_000),
                             ("--process-id", process_id, 0, (num_processes or 100_000) - 1)):
         if v is not None and not (inputs.is_int(v) and lo <= v <= hi):
-            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]", field=flag)
+            extra = f" (--num-processes is {num_processes})" if flag == "--process-id" and num_processes else ""
+            raise inputs.InputError(f"{flag} = {v!r} is out of range; allowed: an int in [{lo}, {hi}]{extra}",
+                                    field=flag)
+    if process_id is not None and num_processes is None:
+        raise inputs.InputError(f"--process-id = {process_id!r} needs --num-processes (this process's number is "
+                                "one of 0 to N - 1); give both, or neither to take them from the cluster's "
+                                "environment", field="--process-id")
+    if coordinator is not None:
+        check_coordinator(coordinator)
+
+
+def check_coordinator(v) -> None:
+    """Refuses a --coordinator that is not HOST:PORT (a host name, an IPv4 address or a bracketed IPv6 one,
+    and a port in [1, 65535]) in one line."""
+    import ipaddress
+    import re
+
+    allowed = "HOST:PORT with a host name or IP address and a port in [1, 65535], e.g. node0:1234"
+    host, sep, port = str(v).rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            host = ""
+    elif not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9-]{0,62})(\.[A-Za-z0-9]([A-Za-z0-9-]{0,62}))*", host):
+        host = ""
+    if not sep or not host or len(host) > 253:
+        raise inputs.InputError(f"--coordinator = {v!r}: no host; allowed: {allowed}", field="--coordinator")
+    if not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise inputs.InputError(f"--coordinator = {v!r}: port {port!r} is out of range; allowed: {allowed}",
+                                field="--coordinator")
 
 
 def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_processes=None,
@@ -429,7 +488,10 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                 summary = json.load(fh)
         except (OSError, ValueError):  # no summary yet: the final evaluation below writes it
             summary = None
-        if summary is not None:
+        if isinstance(summary, dict):
+            from saphari_jax.engine import checkpoint
+
+            inputs.check_record(out, "summary.json", summary, checkpoint.read(resume_from)[1])
             print(f"sweep: the sweep in {out} finished earlier ({n_tells} updates); its summary:")
             print_summary(summary, out, wrote=False)
             return 0

@@ -49,6 +49,7 @@ class Setting:
     aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
     size: int = 0  # kind "reals": how many numbers
     optional: bool = False  # None is allowed (e.g. "search for one")
+    words: str = ""  # what the field takes, for --help, where a rule beyond lo and hi decides it
 
     def allowed(self) -> str:
         """What the field takes, for a refusal: choices quoted as a config file spells them ('psd' or
@@ -71,20 +72,24 @@ class Setting:
         if self.kind == "ints":
             return f"{what} in [{lo}, {hi}]"
         if self.kind == "reals":
-            return f"{self.size} finite numbers{unit}" + (" or none" if self.optional else "")
+            span = f" in [{lo}, {hi}]" if self.lo is not None or self.hi is not None else ""
+            return f"{self.size} finite numbers{span}{unit}" + (" or none" if self.optional else "")
         none = " or none" if self.optional else ""
         return f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}{unit}{none}"
 
     def plain(self, unit: bool = True) -> str:
         """What the field takes, in words for --help ("psd or sym_proj", "0 to 1 m", "an integer from 2 to 10");
         without `unit` the unit is left out (a default beside it shows it)."""
+        if self.words:
+            return self.words
         if self.choices:
             return one_of(self.choices)
         if self.kind in ("bool", "object", "str"):
             return self.allowed()
         unit = f" {self.unit}" if self.unit and unit else ""
         if self.kind == "reals":
-            return f"{self.size} numbers" + (f", in {self.unit}" if self.unit else "")
+            span = "" if self.lo is None or self.hi is None else f" from {_num(self.lo)} to {_num(self.hi)}"
+            return f"{self.size} numbers{span}" + (f", in {self.unit}" if self.unit else "")
         lo = None if self.lo is None else _num(self.lo)
         hi = None if self.hi is None else _num(self.hi)
         if lo is not None and hi is not None and not (self.lo_open or self.hi_open):
@@ -106,8 +111,8 @@ class Setting:
     def ok(self, v) -> bool:
         if v is None and self.optional:
             return True
-        if self.kind == "reals":
-            return isinstance(v, (list, tuple)) and len(v) == self.size and all(is_real(x) for x in v)
+        if self.kind == "reals":  # each number in range where one is given
+            return isinstance(v, (list, tuple)) and len(v) == self.size and all(self._in(x, is_real) for x in v)
         if self.choices:
             return isinstance(v, str) and v in self.choices
         if self.kind == "bool":
@@ -243,6 +248,49 @@ class Once(argparse.Action):
             raise argparse.ArgumentError(self, f"given twice; give {names} once"
                                          + (" with all its values" if self.nargs not in (None, "?") else ""))
         setattr(namespace, self.dest, values)
+
+
+_GIVEN = "_flags_given"  # namespace attribute: the flags `refuse_repeats` saw in one parse
+
+
+def refuse_repeats(parser: argparse.ArgumentParser) -> None:
+    """Makes every optional flag of `parser` and of its subcommands refuse a second occurrence, as `Once`
+    does for the config fields: a repeated --out, --config, --resume or --seed never silently wins.
+
+    Flags that collect several occurrences on purpose (action "append", e.g. sweep's --base) and help
+    are left as they are. The parse's record of the flags seen is removed from the namespace once the
+    parse ends (`strip_given`).
+    """
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                refuse_repeats(sub)
+            continue
+        if (not action.option_strings or isinstance(action, (Once, argparse._HelpAction, argparse._AppendAction,
+                                                              argparse._VersionAction))
+                or getattr(type(action), "_refuses_repeats", False)):
+            continue
+        action.__class__ = type(f"Once{type(action).__name__}", (type(action),),
+                                {"__call__": _once_call, "_refuses_repeats": True})
+
+
+def _once_call(self, parser, namespace, values, option_string=None):
+    seen = getattr(namespace, _GIVEN, None)
+    if seen is None:
+        seen = set()
+        setattr(namespace, _GIVEN, seen)
+    if self.dest in seen:
+        names = " / ".join(self.option_strings)
+        raise argparse.ArgumentError(self, f"given twice; give {names} once")
+    seen.add(self.dest)
+    super(type(self), self).__call__(parser, namespace, values, option_string)
+
+
+def strip_given(namespace: argparse.Namespace) -> argparse.Namespace:
+    """The namespace without `refuse_repeats`'s record."""
+    if hasattr(namespace, _GIVEN):
+        delattr(namespace, _GIVEN)
+    return namespace
 
 
 def add_flags(parser: argparse.ArgumentParser, cls, axes: bool = False, skip=(), dest_prefix: str = "") -> None:

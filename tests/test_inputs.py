@@ -73,15 +73,29 @@ def _copy_finished(out: Path, done: Path) -> None:
     shutil.copytree(done, out)
 
 
-def _rewrite_checkpoint(out: Path, done: Path, edit: Callable[[dict, dict], None]) -> None:
-    """A copy of the finished run whose checkpoint entries / meta `edit` changed (rewritten as npz)."""
+def _rewrite_checkpoint(out: Path, done: Path, edit: Callable[[dict, dict], None], seal: bool = True,
+                        record: bool = False) -> None:
+    """A copy of the finished run whose checkpoint entries / meta `edit` changed (rewritten as npz).
+
+    With `seal` the edited file gets a fresh digest, as a deliberate edit would: what the
+    run's value checks must then catch; without it the digest is the old one's. With `record`
+    metrics.json records the fresh digest too.
+    """
+    from saphari_jax.engine import checkpoint
+
     _copy_finished(out, done)
     path = out / "checkpoint.npz"
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(bytes(arrays.pop("__meta__")).decode())
     edit(arrays, meta)
+    if seal:
+        meta[checkpoint.DIGEST] = checkpoint.digest(arrays, meta)
     arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    if record:  # metrics.json as if written from the edited checkpoint
+        metrics = json.loads((out / "metrics.json").read_text())
+        metrics["checkpoint"]["digest"] = meta[checkpoint.DIGEST]
+        (out / "metrics.json").write_text(json.dumps(metrics))
     with open(path, "wb") as f:
         np.savez(f, **arrays)
 
@@ -134,6 +148,8 @@ def _foreign_checkpoint(out: Path, done: Path) -> None:
 def _first_update_only(arrays, meta):
     """The finished run as its checkpoint after update 1 of 2 (an unfinished run)."""
     meta["rows"] = meta["rows"][:len(meta["rows"]) // meta["n_done"]]
+    arrays[".n_rollouts"] = arrays[".n_rollouts"] // meta["n_done"]
+    arrays[".n_updates"] = np.maximum(arrays[".n_updates"] - (meta["n_done"] - 1), 0)
     meta["n_done"] = 1
 
 
@@ -142,6 +158,38 @@ def _edited_xi_x(arrays, meta):
     _first_update_only(arrays, meta)
     arrays[".hyper.xi_x"] = arrays[".hyper.xi_x"].copy()
     arrays[".hyper.xi_x"][0] = 0.9
+
+
+def _set(key, value, index=(0,)):
+    """An edit of one entry of the checkpoint: `value` at `index` of `key`."""
+    def edit(arrays, meta):
+        arrays[key] = arrays[key].copy()
+        arrays[key][index] = value
+    return edit
+
+
+def _unfinished(edit):
+    def both(arrays, meta):
+        _first_update_only(arrays, meta)
+        edit(arrays, meta)
+    return both
+
+
+def _no_digest(arrays, meta):
+    meta.pop("digest")
+
+
+def _other_config(arrays, meta):
+    """The checkpoint of a run of another config (its meta's config and hash), copied into the folder."""
+    from experiments import inputs
+
+    meta["config"] = dict(meta["config"], seeds=[7])
+    meta["config_hash"] = inputs.config_hash(meta["config"])
+
+
+def _nudged_theta(arrays, meta):
+    """Another checkpoint of the same config: its attractors 1 mm apart."""
+    arrays[".theta.theta_x"] = arrays[".theta.theta_x"] + 1e-3
 
 
 def _locked(holder):
@@ -251,6 +299,37 @@ CASES = [
          r"continues it", setup=lambda out, done: _rewrite_checkpoint(out, done, _first_update_only)),
     Case("edited-hyper", PUSH_TINY + ["--resume"], r"learner 0 \(.*seed 0\) learned with xi_x = 0.9, but this run's "
          r"config gives xi_x = 0.04", setup=lambda out, done: _rewrite_checkpoint(out, done, _edited_xi_x)),
+    # checkpoint integrity: the digest, then the learned values of a re-sealed edit, then metrics.json's record
+    Case("edited-without-digest", PUSH_TINY + ["--resume"], r"checkpoint .* does not match its digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".hyper.xi_x", 0.9)), seal=False)),
+    Case("n-updates-edited", PUSH_TINY + ["--resume"], r"\.n_updates = \[9, 0\] is out of range; allowed: ints in "
+         r"\[0, 1\]", setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".n_updates", 9)))),
+    Case("n-rollouts-edited", PUSH_TINY + ["--resume"], r"\.n_rollouts = \[15, 10\]; allowed: 10 for every",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".n_rollouts", 15))),
+    Case("theta-p-not-psd", PUSH_TINY + ["--resume"], r"\.theta\.theta_p\[0, 2\]: smallest eigenvalue -500 < 0",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", -500 * np.eye(3), (0, 2)))),
+    Case("theta-p-asymmetric", PUSH_TINY + ["--resume"], r"\.theta\.theta_p: not symmetric",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", 50.0, (0, 1, 0, 2)))),
+    Case("theta-p-too-stiff", PUSH_TINY + ["--resume"], r"stiffness eigenvalue of 1e\+09 N/m; allowed: at most",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", 1e9 * np.eye(3), (1, 4)))),
+    Case("theta-x-huge", PUSH_TINY + ["--resume"], r"\.theta\.theta_x holds an attractor 1e\+300 m from the origin",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _unfinished(_set(".theta.theta_x", 1e300,
+                                                                                 (0, 3, 1))))),
+    Case("checkpoint-without-digest", PUSH_TINY + ["--resume"], r"records no digest of its content",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _no_digest, seal=False)),
+    Case("finished-other-checkpoint", PUSH_TINY + ["--resume"], r"checkpoint.npz does not belong to the run "
+         r"metrics.json records: metrics.json records checkpoint digest [0-9a-f]{12}\.\.\., the checkpoint has",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta)),
+    Case("render-other-config", ["render", "{out}"], r"^saphari-jax render: error: .*checkpoint.npz does not belong "
+         r"to the run metrics.json records: metrics.json has seeds=\[0\], the checkpoint seeds=\[7\]",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _other_config)),
+    Case("render-other-checkpoint", ["render", "{out}"], r"metrics.json records checkpoint digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta)),
+    Case("render-edited", ["render", "{out}"], r"^saphari-jax render: error: checkpoint .* does not match its digest",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _nudged_theta, seal=False)),
+    Case("render-not-psd", ["render", "{out}"], r"not this run's checkpoint: .*smallest eigenvalue",
+         setup=lambda out, done: _rewrite_checkpoint(out, done, _set(".theta.theta_p", -500 * np.eye(3), (0, 2)),
+                                                 record=True)),
     Case("checkpoint-is-a-folder", PUSH_TINY + ["--resume"], r"checkpoint.npz is not a file",
          setup=_a_folder_named("checkpoint.npz")),
     Case("checkpoint-is-a-folder-overwrite", PUSH_TINY + ["--overwrite"], r"checkpoint.npz is not a file",
@@ -280,6 +359,32 @@ CASES = [
     Case("duration-twice", PUSH + ["--duration", "1", "--duration", "2"], r"argument --duration: given twice"),
     Case("xi-x-twice", PUSH + ["--xi-x", "0.01", "--xi-x", "0.02"], r"argument --xi-x: given twice"),
     Case("backend-twice", PUSH + ["--backend", "mjx", "--backend", "native"], r"argument --backend: given twice"),
+    Case("out-twice", PUSH + ["--out", "{out}"], r"^saphari-jax push: error: argument --out: given twice; give --out "
+         r"once"),
+    Case("config-twice", PUSH_TINY + ["--config", "{tiny}"], r"argument --config: given twice"),
+    Case("resume-twice", PUSH_TINY + ["--resume", "--resume"], r"argument --resume: given twice"),
+    Case("no-progress-twice", PUSH_TINY + ["--no-progress"], r"argument --no-progress: given twice"),
+    Case("render-out-twice", ["render", "{out}", "--out", "a.mp4", "--out", "b.mp4"],
+         r"^saphari-jax render: error: argument --out: given twice"),
+    Case("render-seed-twice", ["render", "{out}", "--seed", "0", "--seed", "1"], r"argument --seed: given twice"),
+    Case("bench-tag-twice", ["bench", "--out", "{out}", "--tag", "a", "--tag", "b"],
+         r"^saphari-jax bench: error: argument --tag: given twice"),
+    Case("sweep-out-twice", ["sweep", "--out", "{out}", "--out", "{out}", "--xi-x", "0.01"],
+         r"argument --out: given twice"),
+    Case("modulation-out-twice", ["modulation", "--out", "{out}", "--out", "{out}"], r"argument --out: given twice"),
+    Case("config-empty-name", PUSH + ["--config", ""], r"^saphari-jax push: error: --config '' is out of range; "
+         r"allowed: the name of a JSON file"),
+    Case("sweep-config-empty-name", ["sweep", "--out", "{out}", "--config", "", "--xi-x", "0.01"],
+         r"^saphari-jax sweep: error: --config '' is out of range"),
+    Case("sweep-file-base-value-under-a-flag", SWEEP_CFG + ["--decay", "0.9"], r"sweep config '.*cfg.json': "
+         r"base.decay = 7 is out of range; allowed: a number in \(0, 1\] \(the flag replaces it, but the file's "
+         r"value is checked too\)", dict(SWEEP, base=dict(SWEEP["base"], decay=7))),
+    Case("sweep-file-axis-value-under-a-flag", SWEEP_CFG + ["--xi-x", "0.02"], r"grid\['xi_x'\] = -1 is out of "
+         r"range", dict(SWEEP, grid={"xi_x": [0.01, -1]})),
+    Case("sweep-file-seeds-under-a-flag", SWEEP_CFG + ["--seeds", "1"], r"seeds = \[0, 0\] is out of range",
+         dict(SWEEP, seeds=[0, 0])),
+    Case("render-out-a-folder", ["render", "{out}", "--out", "{out}"], r"^saphari-jax render: error: --out = .* is "
+         r"a folder; allowed: a video file name ending in .mp4", setup=_copy_finished),
     # push: the config file's size, nesting and keys; the number of seeds
     Case("config-duplicate-key", PUSH_CFG, r"gives the key 'seeds' twice in one object",
          '{"seeds": [0], "seeds": [1]}'),
@@ -315,6 +420,22 @@ CASES = [
          r"--num-processes = 2 means something only with --distributed", SWEEP),
     Case("sweep-coordinator-alone", SWEEP_CFG + ["--coordinator", "h:1"], r"--coordinator = 'h:1' .*--distributed",
          SWEEP),
+    Case("sweep-coordinator-no-port", SWEEP_CFG + ["--distributed", "--coordinator", "bogus"],
+         r"^saphari-jax sweep: error: --coordinator = 'bogus': no host; allowed: HOST:PORT", SWEEP),
+    Case("sweep-coordinator-port-zero", SWEEP_CFG + ["--distributed", "--coordinator", "node0:0"],
+         r"--coordinator = 'node0:0': port '0' is out of range; allowed: HOST:PORT .*\[1, 65535\]", SWEEP),
+    Case("sweep-coordinator-port-big", SWEEP_CFG + ["--distributed", "--coordinator", "10.0.0.1:70000"],
+         r"--coordinator = '10.0.0.1:70000': port '70000' is out of range", SWEEP),
+    Case("sweep-coordinator-no-host", SWEEP_CFG + ["--distributed", "--coordinator", ":1234"],
+         r"--coordinator = ':1234': no host", SWEEP),
+    Case("sweep-coordinator-bad-ipv6", SWEEP_CFG + ["--distributed", "--coordinator", "[::zz]:1234"],
+         r"--coordinator = '\[::zz\]:1234': no host", SWEEP),
+    Case("sweep-process-id-too-big", SWEEP_CFG + ["--distributed", "--num-processes", "2", "--process-id", "2"],
+         r"--process-id = 2 is out of range; allowed: an int in \[0, 1\] \(--num-processes is 2\)", SWEEP),
+    Case("sweep-process-id-without-count", SWEEP_CFG + ["--distributed", "--process-id", "1"],
+         r"--process-id = 1 needs --num-processes", SWEEP),
+    Case("sweep-num-processes-zero", SWEEP_CFG + ["--distributed", "--num-processes", "0"],
+         r"--num-processes = 0 is out of range", SWEEP),
     Case("sweep-process-id-alone", SWEEP_CFG + ["--process-id", "0"], r"--process-id = 0 .*--distributed", SWEEP),
     Case("push-demo-after-the-rollout", PUSH + ["--demo-t-start", "50", "--duration", "5"],
          r"demo_t_start = 50.0 is out of range; .*inside the rollout"),
@@ -339,6 +460,12 @@ CASES = [
     Case("sweep-cpu-devices", SWEEP_CFG + ["--cpu-devices", "0"], r"--cpu-devices = 0 ", SWEEP),
     Case("sweep-outputs-without-checkpoint", SWEEP_CFG, r"outputs of an earlier run \(results.csv, summary.json\)",
          SWEEP, _outputs_only("results.csv", "summary.json")),
+    Case("sweep-over-modulation-outputs", SWEEP_CFG, r"holds the outputs of another command's run \(fig1a.png, "
+         r"metrics.json\); pass --overwrite to replace all of them", SWEEP, _outputs_only("fig1a.png", "metrics.json")),
+    Case("toy-over-sweep-outputs", ["toy", "--out", "{out}"], r"^saphari-jax toy: error: results folder .* holds the "
+         r"outputs of another command's run \(summary.json\)", setup=_outputs_only("summary.json")),
+    Case("push-over-sweep-outputs-overwrite-dir", PUSH_TINY + ["--overwrite"], r"final_cost.png is a folder",
+         setup=_a_folder_named("final_cost.png")),
     Case("sweep-out-is-a-file", SWEEP_CFG, r"--out .* exists and is not a folder", SWEEP, _a_file),
     Case("sweep-w-goal-nan", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--w-goal", "nan"], r"w_goal = nan "),
     Case("sweep-rollouts-float", ["sweep", "--out", "{out}", "--xi-x", "0.01", "--rollouts", "2.5"],
@@ -376,6 +503,9 @@ CASES = [
     Case("modulation-held", ["modulation", "--out", "{out}"], r"held by another run", setup=_locked(OTHER_HOST)),
     Case("modulation-dt-twice", ["modulation", "--out", "{out}", "--dt", "0.01", "--dt", "0.02"],
          r"argument --dt: given twice"),
+    Case("modulation-start-overflows", ["modulation", "--out", "{out}", "--start", "1e308", "0", "0"],
+         r"^saphari-jax modulation: error: start = \[1e\+308, 0.0, 0.0\] is out of range; allowed: 3 finite "
+         r"numbers in \[-100, 100\] m"),
     Case("modulation-start-inside", ["modulation", "--out", "{out}", "--start", "0.2", "0.01", "0.1"],
          r"start \[0.2, 0.01, 0.1\] .*inside obstacle"),
 ]
@@ -451,6 +581,143 @@ def test_read_only_out_is_refused(tmp_path, finished):
         assert len(r.stderr.strip().splitlines()) == 1
     finally:
         out.chmod(0o755)
+
+
+# (environment overrides, argv, exit code, regex of the one stderr line or, for exit 0, of stdout); "{file}"
+# is a file, "{cache}" the tests' compilation cache; None removes a variable
+ENV_CASES = {
+    "mujoco-gl-bogus": ({"MUJOCO_GL": "bogus"}, ["push", "--print-config"], 2,
+                        r"^saphari-jax: error: MUJOCO_GL = 'bogus' is out of range; allowed: egl, osmesa"),
+    "mujoco-gl-bogus-help": ({"MUJOCO_GL": "bogus"}, ["--help"], 0, r"^usage: saphari-jax "),
+    "mujoco-gl-bogus-push-help": ({"MUJOCO_GL": "bogus"}, ["push", "--help"], 0, r"^usage: saphari-jax push "),
+    "jax-platforms-unknown": ({"JAX_PLATFORMS": "bogus"}, ["push", "--print-config"], 2,
+                              r"^saphari-jax push: error: JAX_PLATFORMS = 'bogus': JAX cannot start it on this machine"),
+    "jax-platforms-cuda-help": ({"JAX_PLATFORMS": "cuda"}, ["sweep", "--help"], 0, r"^usage: saphari-jax sweep "),
+    "jax-cache-a-file": ({"JAX_COMPILATION_CACHE_DIR": "{file}"}, ["push", "--print-config"], 2,
+                         r"^saphari-jax push: error: JAX_COMPILATION_CACHE_DIR = '.*': the compilation cache folder .* "
+                         r"exists and is not a folder"),
+    "saphari-cache-under-a-file": ({"JAX_COMPILATION_CACHE_DIR": None, "SAPHARI_JAX_CACHE_DIR": "{file}/jax"},
+                                   ["push", "--print-config"], 2, r"^saphari-jax push: error: SAPHARI_JAX_CACHE_DIR = "
+                                   r"'.*/jax': the compilation cache folder .* cannot be written"),
+    "xdg-cache-under-proc": ({"JAX_COMPILATION_CACHE_DIR": None, "XDG_CACHE_HOME": "/proc/saphari"},
+                             ["push", "--print-config"], 2, r"^saphari-jax push: error: XDG_CACHE_HOME = '/proc/saphari': "
+                             r"the compilation cache folder .* lies on a kernel file system"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ENV_CASES))
+def test_bad_environment_is_one_line(name, tmp_path):
+    """A variable mujoco or JAX reads, out of range: one line naming it, exit 2; --help works regardless."""
+    env, argv, rc, match = ENV_CASES[name]
+    (tmp_path / "f").write_text("a file\n")
+    full = _env(tmp_path / "cache")
+    for k, v in env.items():
+        if v is None:
+            full.pop(k, None)
+        else:
+            full[k] = v.replace("{file}", str(tmp_path / "f"))
+    r = subprocess.run(CLI + argv, capture_output=True, text=True, timeout=300, env=full, cwd=tmp_path)
+    assert r.returncode == rc and "Traceback" not in r.stderr, (r.returncode, r.stderr[-2000:])
+    if rc == 0:
+        assert re.search(match, r.stdout), r.stdout[:500]
+    else:
+        lines = [line for line in r.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and re.search(match, lines[0]), r.stderr[-2000:]
+
+
+def test_a_gpu_platform_without_a_gpu_is_one_line(tmp_path):
+    import jax
+
+    if any(d.platform == "gpu" for d in jax.devices()):
+        pytest.skip("this machine has a GPU")
+    r = subprocess.run(CLI + ["push", "--print-config"], capture_output=True, text=True, timeout=300,
+                       env=dict(_env(tmp_path / "cache"), JAX_PLATFORMS="cuda"), cwd=tmp_path)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
+    assert re.search(r"^saphari-jax push: error: JAX_PLATFORMS = 'cuda': JAX cannot start it on this machine", lines[0])
+
+
+def test_help_examples_work_in_the_order_typed():
+    """The examples a newcomer types one after another: the quick tries write different folders, the render
+    example does not ask for the push.mp4 a push run has just written, and --total-rollouts says its rule."""
+    import argparse
+
+    from experiments import push, sweep
+    from saphari_jax import cli
+
+    def outs(text, command):
+        return [re.search(r"--out (\S+)", line).group(1) for line in text.splitlines()
+                if line.strip().startswith(f"saphari-jax {command} ") and "--out" in line and "--config" not in line]
+
+    tries = outs(push.EXAMPLES, "push") + outs(sweep.EXAMPLES, "sweep")
+    assert len(tries) == 2 and len(set(tries)) == 2, tries
+    render_lines = [line for line in cli.EXAMPLES.splitlines() if "saphari-jax render" in line]
+    assert render_lines and all("--seed" in line or "--overwrite" in line for line in render_lines), render_lines
+    p = argparse.ArgumentParser()
+    push.add_arguments(p)
+    text = " ".join(p.format_help().split())
+    assert "an integer --n-rollouts plus a multiple of --n-rollouts minus --n-reuse" in text
+    assert "default 1000; an integer from" not in text
+
+
+# a run whose disk fills while it writes its figures: savefig of learning_curve.png fails as a full disk would
+FULL_DISK_RUN = """
+import errno, sys
+import matplotlib.figure
+save = matplotlib.figure.Figure.savefig
+def full(self, fname, *a, **kw):
+    if str(fname).endswith("learning_curve.png"):
+        raise OSError(errno.ENOSPC, "No space left on device", str(fname))
+    return save(self, fname, *a, **kw)
+matplotlib.figure.Figure.savefig = full
+from saphari_jax import cli
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_full_disk_is_one_line_and_resume_completes(tmp_path, finished):
+    """A write refused for want of room: one line naming the file and the checkpoint, exit 1; the
+    checkpoint stays intact and --resume writes every output."""
+    from experiments import report
+
+    _, tiny, cache = finished
+    out = tmp_path / "out"
+    argv = ["push", "--config", str(tiny), "--out", str(out), "--no-progress", "--no-video"]
+    r = subprocess.run([sys.executable, "-c", FULL_DISK_RUN, *argv], capture_output=True, text=True, timeout=600,
+                       env=_env(cache), cwd=ROOT)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert re.search(r"^saphari-jax push: error: cannot write .*learning_curve.png \(No space left on device\); "
+                     r"the checkpoint .*checkpoint.npz is intact \(2 update\(s\)\): make room or fix the folder, "
+                     r"then --resume completes the run$", lines[-1]), lines
+    assert not (out / "learning_curve.png").exists()
+    r = _cli(argv + ["--resume"], cache)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert all((out / f).is_file() for f in report.PUSH_FILES)
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])
+def test_ctrl_c_while_the_modules_load(delay, tmp_path):
+    """Ctrl-C in the first seconds, while JAX and the commands load: one line, exit 130, never a traceback
+    (nor a KeyboardInterrupt that JAX swallows, after which the command would go on)."""
+    p = subprocess.Popen(CLI + ["push", "--print-config"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=_env(tmp_path / "cache"), cwd=tmp_path)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    lines = [line for line in err.splitlines() if line.strip()]
+    if p.returncode == 0 and delay >= 1.0 and not err:  # a machine that loaded everything sooner
+        pytest.skip("the command ended before the signal")
+    assert p.returncode == 130 and "Traceback" not in err and "Exception ignored" not in err, (p.returncode, err)
+    assert len(lines) == 1 and re.fullmatch(r"saphari-jax( push)?: interrupted", lines[0]), err
+    assert out == ""
+
+
+def test_importing_the_package_leaves_ctrl_c_alone():
+    """A program importing saphari_jax keeps Python's own KeyboardInterrupt."""
+    code = "import signal, saphari_jax; assert signal.getsignal(signal.SIGINT) is signal.default_int_handler"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
 
 
 def _dead_pid() -> int:
@@ -711,7 +978,8 @@ def test_overwrite_replaces_the_outputs(tmp_path, finished):
 
 
 def test_overwrite_replaces_a_sweep(tmp_path, finished):
-    """A sweep refuses a folder of a finished push run's checkpoint, and replaces it with --overwrite."""
+    """A sweep refuses a folder of a finished push run's checkpoint, and replaces all of its outputs with
+    --overwrite: the folder is never half one run and half another."""
     done, _, cache = finished
     out = tmp_path / "out"
     shutil.copytree(done, out)
@@ -722,4 +990,5 @@ def test_overwrite_replaces_a_sweep(tmp_path, finished):
     assert r.returncode == 2 and "another run" in r.stderr, r.stderr
     r = _cli(argv + ["--overwrite"], cache)
     assert r.returncode == 0, r.stderr
-    assert (out / "results.csv").exists() and (out / "metrics.json").exists()  # push's files are not the sweep's
+    assert (out / "results.csv").exists() and not (out / "metrics.json").exists()  # push's files replaced too
+    assert not (out / "claims.md").exists() and not (out / "velocity.png").exists()

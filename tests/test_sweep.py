@@ -106,8 +106,10 @@ def test_foreign_results_folder_is_left_alone(tmp_path, capsys, no_compile):
 
 
 def test_grid_list_and_groups():
+    plain = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--seeds", "0"))
+    assert plain.ablation_settings() == [] and not any(lab["ablation"] for lab in plain.learners())  # off by default
     cfg = sweep.config_from_args(_parse("--xi-x", "0.005", "0.01", "--noise-model", "psd", "sym_proj",
-                                        "--seeds", "0", "1", "2"))
+                                        "--seeds", "0", "1", "2", "--ablation", "true"))
     labs = [lab for lab in cfg.learners() if not lab["ablation"]]
     assert len(labs) == 12 and [lab["learner"] for lab in labs] == list(range(12))
     assert {(lab["xi_x"], lab["noise_model"]) for lab in labs} == {
@@ -118,7 +120,7 @@ def test_grid_list_and_groups():
     assert [(lab["xi_x"], lab["p_factor"], lab["seed"]) for lab in twins] == [
         (x, 0.0, s) for x in (0.005, 0.01) for s in (0, 1, 2)]
     assert [cfg.twin_of(j) for j in range(len(cfg.all_settings()))] == [4, 4, 5, 5, None, None]
-    held = sweep.config_from_args(_parse("--p-factor", "0", "0.02", "--seeds", "0"))
+    held = sweep.config_from_args(_parse("--p-factor", "0", "0.02", "--seeds", "0", "--ablation", "true"))
     assert held.ablation_settings() == [] and held.twin_of(1) == 0  # the sweep's own p_factor 0 is the twin
     off = sweep.config_from_args(_parse("--xi-x", "0.01", "0.02", "--ablation", "false"))
     assert off.ablation_settings() == [] and off.twin_of(0) is None
@@ -268,3 +270,36 @@ def test_native_backend_sweep(tmp_path):
     assert all(math.isfinite(float(r["cost"])) for r in rows)
     best = json.loads((tmp_path / "native" / "summary.json").read_text())["best"]
     assert best["swept"]["xi_x"] in (0.005, 0.02) and math.isfinite(best["cost_mean"])
+
+
+def test_print_config_round_trip(tmp_path, capsys):
+    """`sweep --print-config ... > s.json` then `sweep --config s.json --print-config` prints the same sweep."""
+    from saphari_jax import cli
+
+    argv = ["sweep", "--xi-x", "0.01", "0.02", "--seeds", "0", "1", "--rollouts", "15", "--print-config"]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr()
+    assert "2 setting(s)" in printed.err
+    path = tmp_path / "s.json"
+    path.write_text(printed.out)
+    assert cli.main(["sweep", "--config", str(path), "--print-config"]) == 0
+    again = capsys.readouterr()
+    assert again.err.count("\n") == 1 and json.loads(again.out) == json.loads(printed.out)
+    assert json.loads(printed.out)["grid"] == {"xi_x": [0.01, 0.02]}
+
+
+def test_summary_and_figure_give_one_interval():
+    """The summary's 95 % CI of a setting's final cost is the band final_cost.png draws for it."""
+    from matplotlib.figure import Figure
+
+    from experiments import sweep_report
+
+    finals = np.array([3.1e7, 2.9e7, 3.6e7, 3.0e7, 3.3e7])
+    ci = sweep_report._ci95(finals)
+    ax = Figure().subplots()
+    sweep_report._band(ax, [0.01], finals[:, None], "C0", "", len(finals), points=True)
+    (band,) = [c for c in ax.collections if c.get_label().endswith("(bootstrap)")]
+    ys = band.get_paths()[0].vertices[:, 1]
+    assert ci[0] < np.mean(finals) < ci[1]
+    np.testing.assert_allclose([ys.min(), ys.max()], ci, rtol=1e-12)
+    assert sweep_report._ci95(finals[:1]) is None and sweep_report._ci95(np.r_[finals, np.inf]) is None
