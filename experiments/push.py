@@ -443,7 +443,7 @@ def build(cfg: PushConfig, with_ablation: bool = False):
     if with_ablation and cfg.runs_ablation:  # the same learners with the stiffness exploration off
         thetas = thetas + thetas
         hypers = hypers + [dataclasses.replace(cfg, p_factor=0.0).hyper(basis.h.dtype)] * len(cfg.seeds)
-    stack = lambda *xs: jnp.stack(xs)  # noqa: E731
+    stack = lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs]))  # noqa: E731  (one transfer, no compile)
     theta_b = jax.tree.map(stack, *thetas)
     states = jax.vmap(learner.init)(theta_b, jax.tree.map(stack, *hypers))
     w = make_weights(cfg, basis.h.dtype)

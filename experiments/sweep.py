@@ -398,6 +398,31 @@ def init_devices(cpu_devices=None, distributed=False, coordinator=None, num_proc
     return jax.make_mesh((len(devices),), (parallel.AXIS,), devices=devices)
 
 
+def background(fn, *args):
+    """Starts `fn(*args)` in a thread; returns `wait()`, which joins it and returns its result (or raises
+    its exception)."""
+    import threading
+
+    box: dict = {}
+
+    def work():
+        try:
+            box["result"] = fn(*args)
+        except BaseException as e:  # handed to the caller of wait()
+            box["error"] = e
+
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+
+    def wait():
+        t.join()
+        if "error" in box:
+            raise box["error"]
+        return box["result"]
+
+    return wait
+
+
 def build_groups(cfg: SweepConfig):
     """One parallel.Group per noise model: its learners' states, cost weights, seeds, labels."""
     import jax
@@ -408,7 +433,7 @@ def build_groups(cfg: SweepConfig):
 
     labels = cfg.learners()
     models = list(dict.fromkeys(lab["noise_model"] for lab in labels))
-    stack = lambda *a: jnp.stack(a)  # noqa: E731
+    stack = lambda *a: jnp.asarray(np.stack([np.asarray(x) for x in a]))  # noqa: E731  (one transfer, no per-leaf compile)
     groups = []
     for model in models:
         labs = [lab for lab in labels if lab["noise_model"] == model]
@@ -418,10 +443,13 @@ def build_groups(cfg: SweepConfig):
         dt = basis.h.dtype
         idx = np.asarray([seeds.index(lab["seed"]) for lab in labs])
         theta = jax.tree.map(lambda a: a[idx], theta_b)
-        learner_cfgs = [cfg.push_config(cfg.all_settings()[lab["setting"]]) for lab in labs]
-        h = jax.tree.map(stack, *(c.hyper(dt) for c in learner_cfgs))
+        settings = cfg.all_settings()
+        per_setting = {j: cfg.push_config(settings[j]) for j in sorted({lab["setting"] for lab in labs})}
+        hyp = {j: c.hyper(dt) for j, c in per_setting.items()}
+        wts = {j: push.make_weights(c, dt) for j, c in per_setting.items()}
+        h = jax.tree.map(stack, *(hyp[lab["setting"]] for lab in labs))
         states = jax.vmap(learner.init, in_axes=(0, 0))(theta, h)
-        w = jax.tree.map(stack, *(push.make_weights(c, dt) for c in learner_cfgs))
+        w = jax.tree.map(stack, *(wts[lab["setting"]] for lab in labs))
         batched = None
         if pc.backend in ("native", "warp"):  # all S_g learners in one mujoco.rollout call (or Warp batch)
             from saphari_jax.engine.native import make_native_update
@@ -501,9 +529,20 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     import jax
 
     check = physics_check_failed  # the GPU preset's failed check, where this run is its fallback
+    checking = None
     if cfg.push_config().checks_physics() and resume_from is None:
+        # the check runs beside the learners' build: its MuJoCo Warp or MJX compile overlaps theirs
+        checking = background(push.physics_check, cfg.push_config())
+
+    writer = jax.process_index() == 0
+    if writer:
+        os.makedirs(out, exist_ok=True)
+    parallel.phase(f"building the learners ({cfg.base.get('backend')} backend)"
+                   + (" and checking the physics against MuJoCo C float64" if checking else ""))
+    groups, pc = build_groups(cfg)
+    if checking is not None:
         parallel.phase("checking the physics against MuJoCo C float64")
-        check = push.physics_check(cfg.push_config())
+        check = checking()
         if not check["pass"]:
             print(push.preset_fallback_note("sweep", check), file=sys.stderr)
             base = push.fallback_config(cfg.push_config(), n_learners).to_dict()
@@ -511,12 +550,6 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
                                                  "gpu_preset": base["gpu_preset"]})
             return run(cfg, out, False, progress, plots, cpu_devices, distributed, coordinator, num_processes,
                        process_id, overwrite, physics_check_failed=check)
-
-    writer = jax.process_index() == 0
-    if writer:
-        os.makedirs(out, exist_ok=True)
-    parallel.phase(f"building the learners ({cfg.base.get('backend')} backend)")
-    groups, pc = build_groups(cfg)
     t_build = time.perf_counter() - t_start
     native = pc.backend in ("native", "warp")  # host-side updates: plain arrays, no device sharding
     _, rows, timing = parallel.run_groups(groups, pc.n_tells, os.path.join(out, inputs.CKPT),

@@ -46,23 +46,31 @@ def _flat(tree) -> dict[str, np.ndarray]:
 DIGEST = "digest"  # the meta key of a checkpoint's digest
 
 
-def digest(arrays: dict, meta: dict) -> str:
-    """SHA-256 (hex) of a checkpoint's arrays (by name: dtype, shape, bytes) and its meta dict (but `DIGEST`)."""
+def digest(arrays: dict, meta: dict, meta_text: str | None = None) -> str:
+    """SHA-256 (hex) of a checkpoint's arrays (by name: dtype, shape, bytes) and its meta dict (but `DIGEST`).
+
+    `meta_text`: that dict's `json.dumps(..., sort_keys=True)` where the caller has it."""
     h = hashlib.sha256()
     for k in sorted(arrays):
         a = np.ascontiguousarray(arrays[k])
         h.update(json.dumps([k, a.dtype.str, list(a.shape)]).encode())
         h.update(a.tobytes())
-    h.update(json.dumps({k: v for k, v in meta.items() if k != DIGEST}, sort_keys=True).encode())
+    if meta_text is None:
+        meta_text = json.dumps({k: v for k, v in meta.items() if k != DIGEST}, sort_keys=True)
+    h.update(meta_text.encode())
     return h.hexdigest()
 
 
 def save(path: str, tree: Any, meta: dict | None = None) -> None:
     """Writes `tree` (arrays only) and a JSON-serialisable `meta` dict atomically to `path`, with its `digest`."""
     arrays = _flat(tree)
-    meta = json.loads(json.dumps(meta or {}))  # as `read` will see it (tuples as lists)
-    meta[DIGEST] = digest(arrays, meta)
-    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    # one serialisation of the meta (a run's rows grow with every update): sorted, as `read` will see it
+    # (tuples as lists); the stored text is the same object with the digest added last
+    meta = {k: v for k, v in (meta or {}).items() if k != DIGEST}
+    text = json.dumps(meta, sort_keys=True)
+    d = digest(arrays, meta, text)
+    stored = (text[:-1] + (", " if len(text) > 2 else "") + json.dumps(DIGEST) + ": " + json.dumps(d) + "}")
+    arrays["__meta__"] = np.frombuffer(stored.encode(), dtype=np.uint8)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f"{TMP_PREFIX}{os.getpid()}-", suffix=TMP_SUFFIX)
