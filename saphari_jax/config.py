@@ -9,7 +9,8 @@ whose message is one line naming the field, the value and the allowed range.
 On the command line every flag of a config field is given at most once: a list flag
 takes all its values after one flag (``--seeds 0 1 2``), and a repeated flag
 (``--seeds 0 --seeds 1``, or ``--rollouts`` beside ``--total-rollouts``) is refused in one
-line, never silently replaced or appended.
+line, never silently replaced or appended. `refuse_repeats` gives every other flag of the
+command line the same rule (``--out``, ``--config``, ``--resume``, render's and bench's flags).
 """
 
 from __future__ import annotations
