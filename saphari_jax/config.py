@@ -50,11 +50,13 @@ class Setting:
     aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
     size: int = 0  # kind "reals": how many numbers
     optional: bool = False  # None is allowed (e.g. "search for one")
-    words: str = ""  # what the field takes, for --help, where a rule beyond lo and hi decides it
+    words: str = ""  # what the field takes, for --help and refusals, where a rule beyond lo and hi decides it
 
     def allowed(self) -> str:
         """What the field takes, for a refusal: choices quoted as a config file spells them ('psd' or
-        'sym_proj'), ranges as intervals with the unit."""
+        'sym_proj'), ranges as intervals with the unit; a field's own `words` where it has them."""
+        if self.words:
+            return self.words
         if self.choices:
             return one_of(repr(c) for c in self.choices)
         if self.kind == "bool":

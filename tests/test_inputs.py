@@ -658,6 +658,9 @@ def test_help_examples_work_in_the_order_typed():
     text = " ".join(p.format_help().split())
     assert "an integer --n-rollouts plus a multiple of --n-rollouts minus --n-reuse" in text
     assert "default 1000; an integer from" not in text
+    with pytest.raises(ValueError, match=r"total_rollouts = 0 is out of range; allowed: an integer --n-rollouts "
+                       r"plus a multiple of --n-rollouts minus --n-reuse"):
+        push.PushConfig.from_dict({"total_rollouts": 0}).validate()
 
 
 # a run whose disk fills while it writes its figures: savefig of learning_curve.png fails as a full disk would
