@@ -9,7 +9,8 @@ whose message is one line naming the field, the value and the allowed range.
 On the command line every flag of a config field is given at most once: a list flag
 takes all its values after one flag (``--seeds 0 1 2``), and a repeated flag
 (``--seeds 0 --seeds 1``, or ``--rollouts`` beside ``--total-rollouts``) is refused in one
-line, never silently replaced or appended.
+line, never silently replaced or appended. `refuse_repeats` gives every other flag of the
+command line the same rule (``--out``, ``--config``, ``--resume``, render's and bench's flags).
 """
 
 from __future__ import annotations
@@ -49,11 +50,13 @@ class Setting:
     aliases: tuple = ()  # further flag names, e.g. ("--rollouts",)
     size: int = 0  # kind "reals": how many numbers
     optional: bool = False  # None is allowed (e.g. "search for one")
-    words: str = ""  # what the field takes, for --help, where a rule beyond lo and hi decides it
+    words: str = ""  # what the field takes, for --help and refusals, where a rule beyond lo and hi decides it
 
     def allowed(self) -> str:
         """What the field takes, for a refusal: choices quoted as a config file spells them ('psd' or
-        'sym_proj'), ranges as intervals with the unit."""
+        'sym_proj'), ranges as intervals with the unit; a field's own `words` where it has them."""
+        if self.words:
+            return self.words
         if self.choices:
             return one_of(repr(c) for c in self.choices)
         if self.kind == "bool":
