@@ -376,7 +376,21 @@ def add_folder_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> PushConfig:
     """The embedded defaults, then the --config file, then the flags; validated."""
     d = inputs.read_json_object(args.config, "PushConfig fields") if args.config else {}
-    return PushConfig.from_dict(merge(d, flag_values(args))).validate()
+    flags = flag_values(args)
+    check_overridden(d, flags, args.config)
+    return PushConfig.from_dict(merge(d, flags)).validate()
+
+
+def check_overridden(d: dict, flags: dict, path) -> None:
+    """Checks the --config file's values that flags replace, as if no flag replaced them: a bad value in the
+    file is refused even where the command line sets that field (`config.check`'s ranges)."""
+    specs = config.settings(PushConfig)
+    for k in flags:
+        if k in d and k in specs and k != "physics":
+            v = d[k]
+            if not specs[k].ok(tuple(v) if isinstance(v, list) and specs[k].kind in ("ints", "reals") else v):
+                config.refuse(k, v, specs[k].allowed() + " (the flag replaces it, but the file's value is checked "
+                              "too)", prefix=f"push config {path!r}: ")
 
 
 def start_goal(cfg: PushConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -383,6 +383,9 @@ CASES = [
          r"range", dict(SWEEP, grid={"xi_x": [0.01, -1]})),
     Case("sweep-file-seeds-under-a-flag", SWEEP_CFG + ["--seeds", "1"], r"seeds = \[0, 0\] is out of range",
          dict(SWEEP, seeds=[0, 0])),
+    Case("push-file-value-under-a-flag", PUSH_CFG + ["--xi-x", "0.02"], r"^saphari-jax push: error: push config "
+         r"'.*cfg.json': xi_x = -1 is out of range; allowed: a number in \[0, 1\] m \(the flag replaces it, but the "
+         r"file's value is checked too\)", '{"xi_x": -1}'),
     Case("render-out-a-folder", ["render", "{out}", "--out", "{out}"], r"^saphari-jax render: error: --out = .* is "
          r"a folder; allowed: a video file name ending in .mp4", setup=_copy_finished),
     # push: the config file's size, nesting and keys; the number of seeds
