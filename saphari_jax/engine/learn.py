@@ -117,7 +117,7 @@ def ask_batch(learner: CPI2, state: CPI2State, key: jax.Array, evaluate: bool):
 
 # most per-step rows (rollouts x steps) scored in one batched call on a GPU: the stiffness eigenvalues of
 # eq. (22) are one batched cuSOLVER call there, which refuses a batch of millions of 3x3 matrices
-CHUNK_ROWS = 1 << 20
+CHUNK_ROWS = 1 << 18
 
 
 def _chunked(f: Callable, max_rows: int) -> Callable:
