@@ -263,6 +263,12 @@ def gpu_engines() -> str:
     rows = [[robot, engine] + [f"{v[b] / 1e6:.2f} M" if b in v else "" for b in batches]
             for (robot, engine), v in sorted(by.items())]
     text = _md(["robot", "engine"] + [f"batch {b}" for b in batches], rows)
+    full, raw = by.get(("pusher", "warp"), {}), by.get(("pusher", "warp raw"), {})
+    both = sorted(set(full) & set(raw))
+    if both:
+        text += ("\n\nThe full pushing step (controls copied in, contact forces summed, states recorded) against bare "
+                 "`mujoco_warp.step` on the same model: " + ", ".join(f"{full[b] / raw[b]:.2f} of it at batch {b}"
+                                                                     for b in both) + ".")
     a = res.get("accuracy")
     if a:
         text += (f"\n\nThe box after 10 s of the four initial policies, MuJoCo Warp float32 against MuJoCo C float64: "
@@ -275,7 +281,9 @@ def gpu_runs() -> str:
     """Whole CLI runs on one GPU host (`benchmarks/results/gpu/*/wall_s.txt`, metrics/summary, logs)."""
     rows = []
     for name, what in (("push_default", "`saphari-jax push` (the default)"),
-                       ("sweep1024", "1024-learner sweep, 150 rollouts")):
+                       ("sweep1024_cold", "1024-learner sweep, 150 rollouts, the first on the machine (MuJoCo Warp "
+                                          "compiles its kernels)"),
+                       ("sweep1024", "the same sweep again (Warp's kernels in its cache)")):
         d = RES / "gpu" / name
         if not (d / "wall_s.txt").exists():
             continue
