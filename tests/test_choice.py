@@ -72,3 +72,28 @@ def test_heartbeat_off_is_silent(monkeypatch):
     with parallel.beating("push", enabled=False, period=0.01):
         time.sleep(0.05)
     assert err.getvalue() == ""
+
+
+def test_backend_warp_without_a_cuda_device_falls_back_in_one_line(capsys):
+    """`--backend warp` where MuJoCo Warp cannot run (no CUDA device here, or not installed): one line, then the
+    fastest of the other engines (native on a machine without a GPU), float64 again."""
+    from experiments import push
+
+    cfg = push.PushConfig(seeds=(0,), backend="warp").resolved().validate()
+    assert cfg.physics["precision"] == "float32"
+    new = push.fallback_from_warp("push", cfg)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("push: backend warp: ") and "running on native instead" in err[0], err
+    assert new.backend == "native" and "precision" not in new.physics
+
+
+def test_backend_warp_refusals():
+    from experiments import push
+    from saphari_jax.config import InputError
+
+    with pytest.raises(InputError, match=r"^backend = 'warp' is out of range; allowed: 'auto', 'mjx' or 'native' "
+                                         r"for robot 'arm'"):
+        push.PushConfig(robot="arm", backend="warp").validate()
+    with pytest.raises(InputError, match=r"^physics.precision = 'float64' is out of range; allowed: 'float32' on "
+                                         r"backend 'warp'"):
+        push.PushConfig(backend="warp", physics={"precision": "float64"}).validate()
