@@ -351,7 +351,7 @@ def _load():
 # --------------------------------------------------------------------------- setups
 
 def _push_cfg(duration, k=10, reuse=5, physics=None):
-    from experiments.push import PushConfig
+    from experiments.pushing_task import PushConfig
 
     phys = {"duration": float(duration), **(physics or {})}
     # the demonstration moves from t = 0 so a short timed window already pushes the box
@@ -363,7 +363,7 @@ def _nominal(cfg):
     """Env, basis, cost, learner, learner state, theta, weights for one seed (S axis dropped)."""
     import jax
 
-    from experiments.push import build
+    from experiments.pushing_task import build
 
     env, basis, cost, learner, states, theta, w = build(cfg)
     one = lambda t: jax.tree.map(lambda a: a[0], t)  # noqa: E731
@@ -591,7 +591,7 @@ def bench_arm(rec, precision, batches, native_batches, duration, loop_rate, repe
     """The 7-DoF arm next to the floating pusher: native backend (CPU threads) and MJX, per batch."""
     import jax
 
-    from experiments.push import PushConfig
+    from experiments.pushing_task import PushConfig
     from saphari_jax.cdmp import cdmp_policy
     from saphari_jax.engine.native import native_batched_rollout
     from saphari_jax.engine.rollout import batched_rollout

@@ -16,7 +16,7 @@ in one line, and a failing driver cannot take the run down with it.
 The arm with the "projected" controller (MJX only) is rendered with its "actuators"
 controller, the same impedance run by MuJoCo's actuators (`saphari_jax.envs.arm.model`),
 and the video says so. A run on the MJX backend is replayed in MuJoCo C float64: the box
-may end up to `experiments.push.BOX_TOL` from where the run's physics left it.
+may end up to `experiments.pushing_task.BOX_TOL` from where the run's physics left it.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ class Camera:
 def camera_for(cfg) -> Camera:
     """The camera of `cfg`'s robot: the pusher's start and the box's goal in view, seen from above
     the channel's side (pusher: the push runs left to right; arm: from across the table, the arm behind)."""
-    from experiments.push import make_weights, start_goal
+    from experiments.pushing_task import make_weights, start_goal
 
     x0, _ = start_goal(cfg)
     box_goal = np.asarray(make_weights(cfg, None).x_obj_goal, float)
@@ -145,7 +145,7 @@ def _box_centre(model, states: np.ndarray) -> np.ndarray:
 
 def _target(cfg, t: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """(B, F) m/s: eq. (24)'s target x2 speed at each frame, NaN where it sets none."""
-    from experiments.push import start_goal, target_window
+    from experiments.pushing_task import start_goal, target_window
 
     if cfg.target == "window":
         lo, hi = target_window(cfg)
@@ -227,7 +227,7 @@ def _children_cpu() -> float:
 def _markers(cfg) -> list[dict]:
     """Flat discs on the table: the pusher's start (grey) and goal (green), the box's goal (faint blue);
     "legend": the name and the colour (RGB 0-255) the frame's legend shows."""
-    from experiments.push import make_weights, start_goal
+    from experiments.pushing_task import make_weights, start_goal
 
     x0, xg = start_goal(cfg)
     box_goal = np.asarray(make_weights(cfg, None).x_obj_goal, float)
@@ -502,7 +502,7 @@ def learned_params(results_dir: str, seed: int | None = None):
     cfg: the `PushConfig` echoed in metrics.json; theta_learned: that seed's learner in
     checkpoint.npz; theta_init: rebuilt from the seed's demonstration (`push.build`).
     """
-    from experiments import inputs, push
+    from experiments import inputs, pushing_task as push
     from saphari_jax.cdmp import CDMPParams
     from saphari_jax.config import InputError
     from saphari_jax.engine import checkpoint

@@ -429,7 +429,7 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
 
 def push_direction(cfg) -> np.ndarray:
     """(3,) unit horizontal direction of the push (start to goal) of a PushConfig."""
-    from experiments.push import start_goal
+    from experiments.pushing_task import start_goal
     from saphari_jax.envs.scene import channel_direction
 
     return channel_direction(*start_goal(cfg))

@@ -11,7 +11,7 @@ import os
 import numpy as np
 
 from experiments import inputs, report
-from experiments.push import SWEEPABLE
+from experiments.pushing_task import SWEEPABLE
 
 BOX_SHORT = 0.1  # m, a learned policy leaving the box farther than this from its goal stopped pushing it
 

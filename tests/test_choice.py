@@ -91,9 +91,6 @@ def test_backend_warp_refusals():
     from experiments import push
     from saphari_jax.config import InputError
 
-    with pytest.raises(InputError, match=r"^backend = 'warp' is out of range; allowed: 'auto', 'mjx' or 'native' "
-                                         r"for robot 'arm'"):
-        push.PushConfig(robot="arm", backend="warp").validate()
     with pytest.raises(InputError, match=r"^physics.precision = 'float64' is out of range; allowed: 'float32' on "
                                          r"backend 'warp'"):
         push.PushConfig(backend="warp", physics={"precision": "float64"}).validate()

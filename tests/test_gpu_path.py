@@ -2,7 +2,7 @@
 
 On a GPU the pusher runs MJX in float32 with 4 line-search iterations (`push.GPU_PRESET`) while the box
 after the initial policies stays within `push.BOX_TOL` of MuJoCo C float64; else the run falls
-back to float64 with the default solver. Here `push.on_gpu` is forced true, so the same code
+back to float64 with the default solver. Here `pushing_task.on_gpu` is forced true, so the same code
 runs on a tiny sweep without a GPU and cannot rot between GPU runs.
 """
 
@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from experiments import push, sweep
+from experiments import push, pushing_task, sweep
 
 TINY = {"base": {"backend": "mjx", "total_rollouts": 15, "physics": {"duration": 1.0}, "demo_t_start": 0.1,
                  "demo_t_move": 0.8, "ablation": False},
@@ -19,7 +19,7 @@ TINY = {"base": {"backend": "mjx", "total_rollouts": 15, "physics": {"duration":
 
 @pytest.fixture
 def gpu(monkeypatch):
-    monkeypatch.setattr(push, "on_gpu", lambda: True)
+    monkeypatch.setattr(pushing_task, "on_gpu", lambda: True)
 
 
 @pytest.mark.slow
@@ -41,7 +41,7 @@ def test_preset_on_a_tiny_sweep(gpu, tmp_path, capsys, monkeypatch):
 @pytest.mark.slow
 def test_preset_falls_back_when_its_check_fails(gpu, tmp_path, capsys, monkeypatch):
     """A check the preset cannot pass (tolerance 0): one line, then the sweep runs float64 with the default solver."""
-    monkeypatch.setattr(push, "BOX_TOL", 0.0)
+    monkeypatch.setattr(pushing_task, "BOX_TOL", 0.0)
     cfg = sweep.SweepConfig.from_dict(TINY).validate()
     assert sweep.run(cfg, str(tmp_path), progress=False, plots=False) == 0
     err = capsys.readouterr().err

@@ -97,3 +97,26 @@ def test_installed_packages_leave_out_benchmarks():
     uses = [f"{p.relative_to(root)}: {i}" for p in [*PKG.rglob("*.py"), *(root / "experiments").rglob("*.py")]
             for i in _imports(p) if i == "benchmarks" or i.startswith("benchmarks.")]
     assert not uses, uses
+
+
+def test_the_push_run_imports_its_setup_never_the_reverse():
+    """The arrows point one way: experiments.push imports the task's setup (pushing_task), its report and
+    its videos; none of these imports experiments.push back, and the setup imports neither of the others."""
+    root = Path(__file__).resolve().parents[1] / "experiments"
+
+    def imported(name):
+        tree = ast.parse((root / f"{name}.py").read_text())
+        out = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                out.add(node.module)
+                out.update(f"{node.module}.{a.name}" for a in node.names)
+            elif isinstance(node, ast.Import):
+                out.update(a.name for a in node.names)
+        return out
+
+    for name in ("pushing_task", "render", "report", "sweep_report"):
+        assert "experiments.push" not in imported(name), name
+    task = imported("pushing_task")
+    assert not {"experiments.render", "experiments.report"} & task, task
+    assert "experiments.pushing_task" in imported("push")

@@ -117,3 +117,25 @@ def test_buffers_grow_instead_of_dropping_contacts(built):
     ref = sim.stepper.records(sim.stepper.run(ctrl))
     assert small.nconmax > 1 and small.njmax > 3
     np.testing.assert_allclose(np.asarray(rec.qpos), np.asarray(ref.qpos), atol=FREE_TOL)
+
+
+def test_arm_in_warp_matches_mujoco_c():
+    """The 7-DoF arm's actuator model in MuJoCo Warp against MuJoCo C, observations as the native arm
+    defines them (site sensors, model-based joint torques): before contact float32 rounding, after it the
+    1 cm scale of the physics check (measured 4 mm for the box in this fast 0.8 s push)."""
+    cfg = push.PushConfig(seeds=(0,), robot="arm", backend="native", physics={"duration": 1.0}, demo_t_start=0.1,
+                          demo_t_move=0.8, total_rollouts=10, ablation=False).validate()
+    _, basis, cost, _, _, theta, w = push.build(cfg)
+    pc = cfg.physics_config()
+    c_n, r_n = make_native_eval(pc, basis, cost)(theta, w)
+    c_w, r_w = make_native_eval(dataclasses.replace(pc, precision="float32"), basis, cost, engine="warp")(theta, w)
+    box = np.asarray(r_n.trace.obs.x_obj)
+    i = int(np.argmax(np.abs(box - box[:, :1]).max(axis=(0, 2)) > 1e-6))  # the box starts to move (the arm's
+    assert 10 < i < 90, i  # f_ext is a joint-torque estimate, never exactly zero)
+    for k, tol in (("x", FREE_TOL), ("x_obj", FREE_TOL), ("tau_ext", 1e-4)):
+        d = np.abs(np.asarray(getattr(r_n.trace.obs, k)) - np.asarray(getattr(r_w.trace.obs, k)))
+        assert d[:, :i].max() < tol, (k, d[:, :i].max())
+    d = np.abs(np.asarray(r_n.trace.obs.x_obj) - np.asarray(r_w.trace.obs.x_obj)).max()
+    assert 1e-3 < np.abs(np.asarray(r_n.trace.obs.x_obj[0, -1] - r_n.trace.obs.x_obj[0, 0])).max()  # pushed
+    assert d < 2 * CONTACT_TOL, d
+    np.testing.assert_allclose(np.asarray(c_w), np.asarray(c_n), rtol=COST_RTOL)

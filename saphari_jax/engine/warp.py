@@ -10,7 +10,10 @@ kernels are launched directly. Per control step the stepper records, in float32:
 
 * qpos (B, N, nq) and qvel (B, N, nv) at the end of the step;
 * the mean over its substeps of qfrc_constraint (B, N, nv): the constraint (contact)
-  forces on every dof, from which a task reads its external force.
+  forces on every dof, from which a task reads its external force;
+* with `sensors`: the sensors of its first substep (the state the step started from) and
+  their mean over its substeps (B, N, nsensordata each), and qpos, qvel at the start of its
+  last substep (what a model-based torque estimate is taken at, as the native arm does).
 
 The records stay on the device; `records` hands them to JAX (zero-copy on a GPU).
 MuJoCo Warp computes in float32. Contact and constraint buffers are sized per world
@@ -73,11 +76,16 @@ def warp_device() -> str:
 
 
 class Records(NamedTuple):
-    """Per-control-step records of B worlds (float32, on the stepper's device)."""
+    """Per-control-step records of B worlds (float32, on the stepper's device); the last four only with
+    `WarpStepper(sensors=True)`, else None."""
 
     qpos: object  # (B, N, nq) at the end of each control step
     qvel: object  # (B, N, nv)
     qfrc_constraint: object  # (B, N, nv) mean over the step's substeps
+    sensor_first: object = None  # (B, N, nsensordata) sensors of the step's first substep
+    sensor_mean: object = None  # (B, N, nsensordata) their mean over the substeps
+    qpos_last: object = None  # (B, N, nq) at the start of the step's last substep
+    qvel_last: object = None  # (B, N, nv)
 
 
 MAX_GROWTH = 4  # doublings of the contact buffers before a batch is given up
@@ -124,14 +132,17 @@ class WarpStepper:
       n_sub: physics steps per control step.
       nconmax, njmax: contacts and constraint rows allocated per world.
       device: a Warp device ("cuda:0", "cpu"); default `warp_device()`.
+      sensors: also record the sensors and the state before the last substep (`Records`).
+      keyframe: start every run from this keyframe of `mjm` (default: the model's qpos0, at rest).
     """
 
-    def __init__(self, mjm, n_sub: int, nconmax: int, njmax: int, device: str | None = None):
+    def __init__(self, mjm, n_sub: int, nconmax: int, njmax: int, device: str | None = None,
+                 sensors: bool = False, keyframe: int | None = None):
         import mujoco
 
         self.wp, self.mjw = import_warp()
         self.device = device or warp_device()
-        self.mjm, self.n_sub = mjm, int(n_sub)
+        self.mjm, self.n_sub, self.sensors, self.keyframe = mjm, int(n_sub), bool(sensors), keyframe
         self.nconmax, self.njmax = int(nconmax), int(njmax)
         self.graph_used = False
         with self.wp.ScopedDevice(self.device):
@@ -152,27 +163,43 @@ class WarpStepper:
         m, mjm = self.m, self.mjm
         with wp.ScopedDevice(self.device):
             d = mjw.put_data(mjm, self._mjd, nworld=b, nconmax=self.nconmax, njmax=self.njmax)
+            zeros = lambda c: wp.zeros((b, n, c), dtype=wp.float32)  # noqa: E731
+            ns = mjm.nsensordata
+            extra = (zeros(ns), zeros(ns), zeros(mjm.nq), zeros(mjm.nv)) if self.sensors else ()
             w = dict(
                 d=d,
                 ctrl=wp.zeros((b, n, mjm.nu), dtype=wp.float32),
                 step=wp.zeros(1, dtype=wp.int32),
                 acc=wp.zeros((b, mjm.nv), dtype=wp.float32),
-                out=Records(wp.zeros((b, n, mjm.nq), dtype=wp.float32), wp.zeros((b, n, mjm.nv), dtype=wp.float32),
-                            wp.zeros((b, n, mjm.nv), dtype=wp.float32)),
+                sacc=wp.zeros((b, max(ns, 1)), dtype=wp.float32),
+                out=Records(zeros(mjm.nq), zeros(mjm.nv), zeros(mjm.nv), *extra),
                 graph=None,
             )
 
+            def record(src, dst, cols, scale=1.0):
+                wp.launch(k["record"], dim=(b, cols), inputs=[src, w["step"], scale], outputs=[dst])
+
             def control_step():
+                o = w["out"]
                 wp.launch(k["set_ctrl"], dim=(b, mjm.nu), inputs=[w["ctrl"], w["step"]], outputs=[d.ctrl])
                 w["acc"].zero_()
-                for _ in range(self.n_sub):
+                if self.sensors:
+                    w["sacc"].zero_()
+                for i in range(self.n_sub):
+                    if self.sensors and i == self.n_sub - 1:
+                        record(d.qpos, o.qpos_last, mjm.nq)
+                        record(d.qvel, o.qvel_last, mjm.nv)
                     mjw.step(m, d)
                     wp.launch(k["accumulate"], dim=(b, mjm.nv), inputs=[d.qfrc_constraint], outputs=[w["acc"]])
-                o = w["out"]
-                wp.launch(k["record"], dim=(b, mjm.nq), inputs=[d.qpos, w["step"], 1.0], outputs=[o.qpos])
-                wp.launch(k["record"], dim=(b, mjm.nv), inputs=[d.qvel, w["step"], 1.0], outputs=[o.qvel])
-                wp.launch(k["record"], dim=(b, mjm.nv), inputs=[w["acc"], w["step"], 1.0 / self.n_sub],
-                          outputs=[o.qfrc_constraint])
+                    if self.sensors:
+                        wp.launch(k["accumulate"], dim=(b, ns), inputs=[d.sensordata], outputs=[w["sacc"]])
+                        if i == 0:
+                            record(d.sensordata, o.sensor_first, ns)
+                record(d.qpos, o.qpos, mjm.nq)
+                record(d.qvel, o.qvel, mjm.nv)
+                record(w["acc"], o.qfrc_constraint, mjm.nv, 1.0 / self.n_sub)
+                if self.sensors:
+                    record(w["sacc"], o.sensor_mean, ns, 1.0 / self.n_sub)
                 wp.launch(k["advance"], dim=1, inputs=[w["step"]])
 
             w["control_step"] = control_step
@@ -208,7 +235,10 @@ class WarpStepper:
         with wp.ScopedDevice(self.device):
             src = self._to_warp(ctrl)
             wp.copy(w["ctrl"], src)
-            mjw.reset_data(self.m, w["d"])
+            if self.keyframe is None:
+                mjw.reset_data(self.m, w["d"])
+            else:
+                mjw.reset_data_keyframe(self.m, w["d"], self.keyframe)
             w["step"].zero_()
             if w["graph"] is not None:
                 for _ in range(n):
@@ -235,5 +265,5 @@ class WarpStepper:
         import jax.numpy as jnp
 
         if self.wp.get_device(self.device).is_cuda:
-            return Records(*(jnp.array(self.wp.to_jax(a)) for a in rec))
-        return Records(*(jnp.asarray(a.numpy()) for a in rec))
+            return Records(*(None if a is None else jnp.array(self.wp.to_jax(a)) for a in rec))
+        return Records(*(None if a is None else jnp.asarray(a.numpy()) for a in rec))

@@ -33,6 +33,7 @@ class ArmConfig(scenes.SceneFields):
 
     # the native backend's simulator of this task, "module:class" (`saphari_jax.engine.native.make_simulator`)
     native_simulator: ClassVar[str] = "saphari_jax.envs.arm.native:NativeArm"
+    warp_simulator: ClassVar[str] = "saphari_jax.envs.arm.warp:WarpArm"  # MuJoCo Warp (GPU)
     with_box: bool = setting(True, "false: the box waits aside and the pusher cannot touch it", kind="bool",
                              flag=False)
     x_start: tuple = setting(tuple(X_START), "pusher start; the box is placed ahead of it", kind="reals", size=3,
