@@ -166,13 +166,17 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     preset's physics check, where it runs and fails, reruns the config without the preset
     and records the failed check (`physics_check_failed`).
     """
+    notes = []  # lines printed once the folder is accepted (a refusal stays one line)
     if cfg.backend == "auto" and physics_check_failed is None:
-        print(f"push: backend auto -> {cfg.backend_choice().backend}: {cfg.backend_choice().reason}", file=sys.stderr)
+        choice = cfg.backend_choice()
+        notes.append(f"push: backend auto -> {choice.backend}: {choice.reason}")
     cfg = cfg.resolved().validate()
     if cfg.backend == "warp" and not warp_usable():
-        cfg = fallback_from_warp("push", cfg)
+        cfg = fallback_from_warp("push", cfg, notes=notes)
     resume_from = inputs.prepare_folder(out, cfg.to_dict(), resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learner_labels()), n_tells=cfg.n_tells)
+    for line in notes:
+        print(line, file=sys.stderr)
     if resume and resume_from is None:
         print(f"push: --resume: {out} holds no checkpoint; starting a new run", file=sys.stderr)
     if resume_from is not None and inputs.updates_done(resume_from) == cfg.n_tells:

@@ -413,8 +413,10 @@ def fallback_config(cfg: PushConfig, n_learners: int | None = None) -> PushConfi
     return base.resolved(n_learners, exclude=("warp",)).validate()
 
 
-def fallback_from_warp(what: str, cfg: PushConfig, n_learners: int | None = None) -> PushConfig:
-    """Backend warp where MuJoCo Warp cannot run: one line, and the fastest of the other engines."""
+def fallback_from_warp(what: str, cfg: PushConfig, n_learners: int | None = None, notes: list | None = None
+                       ) -> PushConfig:
+    """Backend warp where MuJoCo Warp cannot run: one line (printed, or appended to `notes` for the
+    caller to print once its inputs are accepted), and the fastest of the other engines."""
     from saphari_jax.engine import warp
 
     try:
@@ -422,7 +424,11 @@ def fallback_from_warp(what: str, cfg: PushConfig, n_learners: int | None = None
     except warp.WarpUnavailable as e:
         why = str(e)
     new = fallback_config(cfg, n_learners)
-    print(f"{what}: backend warp: {why}; running on {new.backend} instead", file=sys.stderr)
+    line = f"{what}: backend warp: {why}; running on {new.backend} instead"
+    if notes is None:
+        print(line, file=sys.stderr)
+    else:
+        notes.append(line)
     return new
 
 

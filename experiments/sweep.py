@@ -472,6 +472,7 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     cfg.validate()
     check_device_flags(cpu_devices, distributed, coordinator, num_processes, process_id)
     n_learners = len(cfg.learners())
+    notes = []  # lines printed once the folder is accepted (a refusal stays one line)
     if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
         sharded = distributed or (cpu_devices or 1) > 1
         if sharded:
@@ -480,14 +481,14 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
             choice = cfg.push_config().backend_choice(n_learners)
             backend = choice.backend
             if physics_check_failed is None:
-                print(f"sweep: backend auto -> {backend}: {choice.reason}", file=sys.stderr)
+                notes.append(f"sweep: backend auto -> {backend}: {choice.reason}")
         cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": backend})
     if cfg.base.get("backend") in ("native", "warp") and (distributed or (cpu_devices or 1) > 1):
         raise ValueError(f"sweep: base.backend {cfg.base['backend']!r} runs outside JAX (MuJoCo C on CPU threads, or "
                          "MuJoCo Warp on one GPU); it cannot be sharded over devices or processes (drop "
                          "--cpu-devices / --distributed, or use mjx)")
     if cfg.base.get("backend") == "warp" and not push.warp_usable():
-        new = push.fallback_from_warp("sweep", cfg.push_config(), n_learners)
+        new = push.fallback_from_warp("sweep", cfg.push_config(), n_learners, notes=notes)
         cfg = dataclasses.replace(cfg, base={**cfg.base, "backend": new.backend, "physics": new.physics})
     from saphari_jax.engine import parallel
 
@@ -508,6 +509,8 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
         writer = True
     resume_from = inputs.prepare_folder(out, hcfg, resume, overwrite, OUTPUTS,  # before any compile
                                         n_learners=len(cfg.learners()), n_tells=n_tells, writer=writer)
+    for line in notes if writer else ():
+        print(line, file=sys.stderr)
     if resume and resume_from is None:
         print(f"sweep: --resume: {out} holds no checkpoint; starting a new run", file=sys.stderr)
     if resume_from is not None and inputs.updates_done(resume_from) == n_tells:

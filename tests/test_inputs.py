@@ -702,7 +702,7 @@ def test_full_disk_is_one_line_and_resume_completes(tmp_path, finished):
     assert all((out / f).is_file() for f in report.PUSH_FILES)
 
 
-@pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])
+@pytest.mark.parametrize("delay", [0.2, 0.5, 1.0])
 def test_ctrl_c_while_the_modules_load(delay, tmp_path):
     """Ctrl-C in the first seconds, while JAX and the commands load: one line, exit 130, never a traceback
     (nor a KeyboardInterrupt that JAX swallows, after which the command would go on)."""
@@ -714,6 +714,8 @@ def test_ctrl_c_while_the_modules_load(delay, tmp_path):
     lines = [line for line in err.splitlines() if line.strip()]
     if p.returncode == 0 and delay >= 1.0 and not err:  # a machine that loaded everything sooner
         pytest.skip("the command ended before the signal")
+    if "init_import_site" in err:  # a loaded machine: the signal came while Python itself started, before any
+        pytest.skip("the signal came before the interpreter ran the program")  # code of the program could run
     assert p.returncode == 130 and "Traceback" not in err and "Exception ignored" not in err, (p.returncode, err)
     assert len(lines) == 1 and re.fullmatch(r"saphari-jax( push)?: interrupted", lines[0]), err
     assert out == ""

@@ -64,11 +64,12 @@ def digest(arrays: dict, meta: dict, meta_text: str | None = None) -> str:
 def save(path: str, tree: Any, meta: dict | None = None) -> None:
     """Writes `tree` (arrays only) and a JSON-serialisable `meta` dict atomically to `path`, with its `digest`."""
     arrays = _flat(tree)
-    # one serialisation of the meta (a run's rows grow with every update): sorted, as `read` will see it
-    # (tuples as lists); the stored text is the same object with the digest added last
+    # the meta (a run's rows grow with every update) is serialised twice, not normalised first: sorted for
+    # the digest (what `read` recomputes; tuples become lists either way), and in its own key order (a
+    # resumed run's rows keep their column order) for the file, with the digest added last
     meta = {k: v for k, v in (meta or {}).items() if k != DIGEST}
-    text = json.dumps(meta, sort_keys=True)
-    d = digest(arrays, meta, text)
+    d = digest(arrays, meta, json.dumps(meta, sort_keys=True))
+    text = json.dumps(meta)
     stored = (text[:-1] + (", " if len(text) > 2 else "") + json.dumps(DIGEST) + ": " + json.dumps(d) + "}")
     arrays["__meta__"] = np.frombuffer(stored.encode(), dtype=np.uint8)
     folder = os.path.dirname(os.path.abspath(path))

@@ -6,7 +6,8 @@ One module per part, their public names re-exported here:
 * `ik`: the pusher's inverse kinematics and the workspace check;
 * `model`: the MJCF scene and its edits, the "actuators" controller, the IK start keyframe;
 * `env`: `make_env`, the MJX env (both controllers, T_ext estimate and ground truth);
-* `native`: `NativeArm`, the "actuators" controller in MuJoCo C, the native backend's simulator.
+* `native`: `NativeArm`, the "actuators" controller in MuJoCo C, the native backend's simulator;
+* `warp`: `WarpArm`, the same model in MuJoCo Warp (the warp backend's simulator).
 """
 
 from saphari_jax.envs.arm.config import (ARM_JOINTS, CONTROLLERS, N_ARM, Q_REST, R_DES, X_GOAL, X_START,
@@ -19,7 +20,7 @@ from saphari_jax.envs.arm.native import NativeArm
 
 __all__ = [
     # submodules (listed so the API reference documents them)
-    "config", "env", "ik", "model", "native",
+    "config", "env", "ik", "model", "native", "warp",
     # config
     "ARM_JOINTS", "CONTROLLERS", "N_ARM", "Q_REST", "R_DES", "X_GOAL", "X_START",
     "ArmConfig", "ArmIndices", "arm_indices", "enable_precision",
