@@ -110,12 +110,12 @@ def test_buffers_grow_instead_of_dropping_contacts(built):
     from saphari_jax.engine.warp import WarpStepper
 
     sim = built["warp_sim"]
-    small = WarpStepper(sim.model, sim.n_sub, nconmax=1, njmax=3, device="cpu")
+    small = WarpStepper(sim.model, sim.n_sub, nconmax=4, njmax=12, device="cpu")
     ctrl = np.zeros((1, 150, sim.model.nu), np.float32)  # the pusher falls onto the table: several contacts
     ctrl[..., :3] = 0.0
     rec = small.records(small.run(ctrl))
     ref = sim.stepper.records(sim.stepper.run(ctrl))
-    assert small.nconmax > 1 and small.njmax > 3
+    assert small.nconmax > 4 and small.njmax > 12
     np.testing.assert_allclose(np.asarray(rec.qpos), np.asarray(ref.qpos), atol=FREE_TOL)
 
 
