@@ -26,12 +26,14 @@ for part in "$@"; do
       python3 -m saphari_jax.cli sweep --xi-x 0.005 0.01 0.02 0.04 --seeds $(seq 0 255) --rollouts 150 --ablation false \
         --no-plots --no-progress --out "$out/sweep1024" > "$out/sweep1024.log" 2>&1
       echo "$SECONDS" > "$out/sweep1024/wall_s.txt"
+      sed -i "s#$out/#OUT/#g" "$out/sweep1024.log"  # no machine paths in the committed log
       tail -8 "$out/sweep1024.log"
       rm -f "$out/sweep1024/checkpoint.npz"; gzip -f "$out/sweep1024/results.csv" ;;
     push)
       SECONDS=0
       python3 -m saphari_jax.cli push --no-progress --out "$out/push_default" > "$out/push_default.log" 2>&1
       echo "$SECONDS" > "$out/push_default/wall_s.txt"
+      sed -i "s#$out/#OUT/#g" "$out/push_default.log"
       tail -8 "$out/push_default.log"
       rm -f "$out/push_default/checkpoint.npz" ;;
   esac
