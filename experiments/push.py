@@ -34,6 +34,7 @@ from experiments.pushing_task import (  # noqa: F401  (the task's setup, re-expo
     resolve_backend,
     warp_usable,
     choose_backend,
+    stack_host,
     start_goal,
     target_window,
     make_weights,
@@ -137,12 +138,8 @@ def check_overridden(d: dict, flags: dict, path) -> None:
     """Checks the --config file's values that flags replace, as if no flag replaced them: a bad value in the
     file is refused even where the command line sets that field (`config.check`'s ranges)."""
     specs = config.settings(PushConfig)
-    for k in flags:
-        if k in d and k in specs and k != "physics":
-            v = d[k]
-            if not specs[k].ok(tuple(v) if isinstance(v, list) and specs[k].kind in ("ints", "reals") else v):
-                config.refuse(k, v, specs[k].allowed() + " (the flag replaces it, but the file's value is checked "
-                              "too)", prefix=f"push config {path!r}: ")
+    config.check_replaced(PushConfig, [(k, k, d[k]) for k in flags if k in d and k in specs and k != "physics"],
+                          prefix=f"push config {path!r}: ")
 
 
 @inputs.one_line_errors("push")

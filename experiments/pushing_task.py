@@ -211,14 +211,14 @@ class PushConfig:
         n = len(self.learner_labels()) if n_learners is None else n_learners
         return n * (self.n_rollouts - self.n_reuse + 1)
 
-    def backend_choice(self, n_learners: int | None = None, exclude: tuple = ()):
+    def backend_choice(self, n_learners: int | None = None, warp: bool = True):
         """The engine "auto" takes for this run's batch on this machine (`saphari_jax.engine.choice`)."""
-        return choose_backend(self.robot, self.batch(n_learners), exclude)
+        return choose_backend(self.batch(n_learners), warp)
 
-    def resolved(self, n_learners: int | None = None, exclude: tuple = ()) -> "PushConfig":
-        """This config as it runs: backend "auto" replaced (`backend_choice`; `exclude`: engines not to
-        take), the GPU preset merged into physics where it applies, float32 physics on warp."""
-        backend = self.backend_choice(n_learners, exclude).backend if self.backend == "auto" else self.backend
+    def resolved(self, n_learners: int | None = None, warp: bool = True) -> "PushConfig":
+        """This config as it runs: backend "auto" replaced (`backend_choice`; `warp` False: never MuJoCo
+        Warp), the GPU preset merged into physics where it applies, float32 physics on warp."""
+        backend = self.backend_choice(n_learners, warp).backend if self.backend == "auto" else self.backend
         cfg = dataclasses.replace(self, backend=backend)
         if cfg.preset_applies():
             cfg = dataclasses.replace(cfg, physics={**GPU_PRESET, **cfg.physics})
@@ -257,10 +257,10 @@ def on_gpu() -> bool:
     return jax.default_backend() == "gpu"
 
 
-def resolve_backend(backend: str, batch: int = 1, robot: str = "pusher") -> str:
+def resolve_backend(backend: str, batch: int = 1) -> str:
     """"auto" -> the engine predicted fastest for `batch` rollouts an update (`choose_backend`);
     other names unchanged."""
-    return choose_backend(robot, batch).backend if backend == "auto" else backend
+    return choose_backend(batch).backend if backend == "auto" else backend
 
 
 def warp_usable() -> bool:
@@ -273,17 +273,21 @@ def warp_usable() -> bool:
         return False
 
 
-def choose_backend(robot: str, batch: int, exclude: tuple = ()):
-    """`saphari_jax.engine.choice.choose` for this machine: on a GPU, native threads, MJX or MuJoCo Warp
-    (the pusher only) by predicted throughput at `batch`; on a CPU, native."""
+def choose_backend(batch: int, warp: bool = True):
+    """`saphari_jax.engine.choice.choose` for this machine: on a GPU, native threads, MJX or (with `warp`,
+    where it runs) MuJoCo Warp by predicted throughput at `batch`; on a CPU, native."""
     from saphari_jax.engine import choice
 
-    gpu = on_gpu() and "mjx" not in exclude
-    warp_ok = gpu and "warp" not in exclude and warp_usable()
-    c = choice.choose(batch, gpu, warp_ok)
-    if c.backend == "mjx" and "mjx" in exclude:
-        return choice.Choice("native", c.reason)
-    return c
+    gpu = on_gpu()
+    return choice.choose(batch, gpu, warp_ok=gpu and warp and warp_usable())
+
+
+def stack_host(*xs):
+    """One JAX array of the arrays `xs` stacked on a new leading axis: stacked on the host and moved once
+    (`jnp.stack` of many learners' leaves compiles a program per leaf shape and count)."""
+    import jax.numpy as jnp
+
+    return jnp.asarray(np.stack([np.asarray(x) for x in xs]))
 
 
 def start_goal(cfg: PushConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +354,7 @@ def build(cfg: PushConfig, with_ablation: bool = False):
     if with_ablation and cfg.runs_ablation:  # the same learners with the stiffness exploration off
         thetas = thetas + thetas
         hypers = hypers + [dataclasses.replace(cfg, p_factor=0.0).hyper(basis.h.dtype)] * len(cfg.seeds)
-    stack = lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs]))  # noqa: E731  (one transfer, no compile)
+    stack = stack_host
     theta_b = jax.tree.map(stack, *thetas)
     states = jax.vmap(learner.init)(theta_b, jax.tree.map(stack, *hypers))
     w = make_weights(cfg, basis.h.dtype)
@@ -410,7 +414,7 @@ def fallback_config(cfg: PushConfig, n_learners: int | None = None) -> PushConfi
         return cfg.without_preset()
     physics = {k: v for k, v in cfg.physics.items() if k != "precision"}
     base = dataclasses.replace(cfg, backend="auto", physics=physics)
-    return base.resolved(n_learners, exclude=("warp",)).validate()
+    return base.resolved(n_learners, warp=False).validate()
 
 
 def fallback_from_warp(what: str, cfg: PushConfig, n_learners: int | None = None, notes: list | None = None

@@ -313,10 +313,7 @@ def check_overridden(cfg: SweepConfig, flags: dict, axes: dict, seeds, path) -> 
                  for v in (cfg.grid[k] if isinstance(cfg.grid[k], (list, tuple)) else [cfg.grid[k]])]
     if seeds is not None and cfg.seeds is not None:
         replaced.append(("seeds", "seeds", list(cfg.seeds) if isinstance(cfg.seeds, tuple) else cfg.seeds))
-    for label, k, v in replaced:
-        if not specs[k].ok(tuple(v) if isinstance(v, list) and specs[k].kind in ("ints", "reals") else v):
-            config.refuse(label, v, specs[k].allowed() + " (the flag replaces it, but the file's value is "
-                          "checked too)", prefix=where)
+    config.check_replaced(push.PushConfig, replaced, prefix=where)
 
 
 @inputs.one_line_errors("sweep")
@@ -426,14 +423,13 @@ def background(fn, *args):
 def build_groups(cfg: SweepConfig):
     """One parallel.Group per noise model: its learners' states, cost weights, seeds, labels."""
     import jax
-    import jax.numpy as jnp
 
     from saphari_jax.engine import parallel
     from saphari_jax.engine.learn import make_update
 
     labels = cfg.learners()
     models = list(dict.fromkeys(lab["noise_model"] for lab in labels))
-    stack = lambda *a: jnp.asarray(np.stack([np.asarray(x) for x in a]))  # noqa: E731  (one transfer, no per-leaf compile)
+    stack = push.stack_host
     groups = []
     for model in models:
         labs = [lab for lab in labels if lab["noise_model"] == model]

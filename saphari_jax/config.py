@@ -179,6 +179,16 @@ def check(cfg, prefix: str = "") -> None:
             refuse(name, v, s.allowed(), prefix)
 
 
+def check_replaced(cls, items, prefix: str = "") -> None:
+    """Checks config-file values that flags replace, as if no flag had: `items` are (label, field, value)
+    of `cls`'s fields; a bad one is refused in one line (`refuse`) saying the file's value is checked too."""
+    specs = settings(cls)
+    for label, k, v in items:
+        s = specs[k]
+        if not s.ok(tuple(v) if isinstance(v, list) and s.kind in ("ints", "reals") else v):
+            refuse(label, v, s.allowed() + " (the flag replaces it, but the file's value is checked too)", prefix)
+
+
 def from_dict(cls, d, what: str):
     """`cls(**d)` for a JSON object `d` of `cls`'s fields; a non-object or unknown keys are refused.
 

@@ -46,7 +46,7 @@ class _Heartbeat:
     """A run's current phase, printed on stderr every HEARTBEAT_S seconds while `beating` is on."""
 
     def __init__(self):
-        self.what, self.text, self.t0, self.stop = "", "starting", 0.0, None
+        self.what, self.text, self.t0 = "", "starting", 0.0
 
     def line(self) -> str:
         return f"{self.what}: {self.text}, {time.perf_counter() - self.t0:.0f} s elapsed"
@@ -70,7 +70,7 @@ def beating(what: str, enabled: bool = True, period: float = HEARTBEAT_S):
     import sys
 
     stop = threading.Event()
-    _HEART.what, _HEART.text, _HEART.t0, _HEART.stop = what, "starting", time.perf_counter(), stop
+    _HEART.what, _HEART.text, _HEART.t0 = what, "starting", time.perf_counter()
 
     def loop():
         while not stop.wait(period):
@@ -83,7 +83,6 @@ def beating(what: str, enabled: bool = True, period: float = HEARTBEAT_S):
     finally:
         stop.set()
         t.join()
-        _HEART.stop = None
 
 
 class Interrupted(KeyboardInterrupt):
