@@ -200,12 +200,18 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
     # rollouts = 0 on the learning curve: the initial policies, noise-free
     evalf = jax.jit(jax.vmap(lambda th, cp: policy_cost(env, basis, cost, th, cp, jax.random.key(0),
                                                         trace=True)))
+    varied = None  # a varied scene: the expected cost over fresh drawn scenes, initial and final
     if cfg.backend in ("native", "warp"):  # learning and evaluation in MuJoCo C, or in MuJoCo Warp
-        from saphari_jax.engine.native import make_native_eval, make_native_update
+        from saphari_jax.engine import native
 
-        native_update = make_native_update(learner, cfg.physics_config(), basis, cost, batched=True,
-                                           engine=cfg.backend)
-        evalf = make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
+        if cfg.varies:
+            native_update = native.make_varied_update(learner, cfg.physics_config(), basis, cost, variation(cfg),
+                                                      engine=cfg.backend)
+            varied = varied_evaluation(cfg, basis, cost, native_update.sim)
+        else:
+            native_update = native.make_native_update(learner, cfg.physics_config(), basis, cost, batched=True,
+                                                      engine=cfg.backend)
+        evalf = native.make_native_eval(cfg.physics_config(), basis, cost, sim=native_update.sim)
     labels = cfg.learner_labels()
     t_build = time.perf_counter() - t_start
 
@@ -233,6 +239,7 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
         parallel.phase("evaluating the final policies")
         c_final, res_final = evalf(states.theta, w)
         jax.block_until_ready(c_final)
+        expected = None if varied is None else (varied(theta0, w), varied(states.theta, w))
         t_eval = time.perf_counter() - t0
         t0 = time.perf_counter()
         parallel.phase("rendering push.mp4" if video else "writing the outputs")
@@ -244,5 +251,36 @@ def run(cfg: PushConfig, out: str, resume: bool = False, progress: bool = True, 
         report.write_push(out, cfg, target_window(cfg), rows, jax.device_get(c_init), jax.device_get(res_init),
                       jax.device_get(c_final), jax.device_get(res_final),
                       {"build_s": t_build, "eval_compile_and_run_s": t_eval_first, "eval_s": t_eval, "video_s": t_video,
-                       **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check)
+                       **timing, "total_s": time.perf_counter() - t_start}, per_seed=per_seed, physics_check=check,
+                      expected=expected)
     return 0
+
+
+EVAL_KEY = 0xE7A1  # the fresh scenes of the final evaluation: drawn from this key, never from a learning update's
+
+
+def variation(cfg: PushConfig):
+    """The `engine.native.Variation` of a varied run: M draws an update, eq. (24)'s window, one scale a learner."""
+    from saphari_jax.engine.native import Variation
+
+    x0, xg = start_goal(cfg)
+    return Variation(cfg.n_draws, target_window(cfg), x0, xg, cfg.scene_scale())
+
+
+def varied_evaluation(cfg: PushConfig, basis, cost, sim):
+    """(theta, cost_params) -> (costs (S, n_eval_draws), RolloutResult (S, n_eval_draws)): the noise-free
+    policies in fresh drawn scenes, the same ones for every learner of a random seed (its twin and control
+    included; the control's scale keeps them nominal)."""
+    import jax
+    import numpy as np
+
+    from saphari_jax.engine import native
+
+    pcfg = cfg.physics_config()
+    var = variation(cfg)._replace(n_draws=cfg.n_eval_draws)
+    draw = jax.jit(jax.vmap(native.draws_fn(pcfg, var, basis.h.dtype)))
+    seeds = np.array([lb["seed"] for lb in cfg.learner_labels()])
+    keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(EVAL_KEY), s))(seeds)
+    draws = draw(keys, jax.numpy.asarray(var.scale, basis.h.dtype))
+    evaluate = native.make_varied_eval(pcfg, basis, cost, sim=sim)
+    return lambda theta, w: jax.device_get(evaluate(theta, w, draws))

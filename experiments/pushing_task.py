@@ -37,6 +37,7 @@ BOX_TOL = 0.01  # m
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
 SWEEP = dict(sweep=True)  # a sweep axis: the value lives in the learner's arrays (no recompile)
 K_DEFAULT, SIGMA_DEFAULT = 10, 5  # rollouts per update, and of them reused from the previous update
+NOISE_CHOICES = ("psd", "sym_proj", "log_spd")  # saphari_jax.noise.NOISE_MODELS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,13 +69,22 @@ class PushConfig:
     h_lambda: float = setting(10.0, "how strongly an update favours the cheapest rollouts (h of eq. 17; the paper "
                               "does not give it, PI2 uses 10)", lo=0, hi=1e3, lo_open=True, **SWEEP)
     noise_model: str = setting("psd", "how the stiffness noise is drawn: psd (the paper's, a random positive "
-                               "definite matrix) or sym_proj (a random symmetric matrix, the result projected "
-                               "back to positive definite)", choices=("psd", "sym_proj"), **SWEEP)
+                               "definite matrix), sym_proj (a random symmetric matrix, the result projected "
+                               "back to positive definite) or log_spd (K^1/2 expm(S) K^1/2, S random symmetric: "
+                               "it can lower stiffness as well as raise it)", choices=NOISE_CHOICES, **SWEEP)
     per_step_noise: bool = setting(False, "draw new noise at every time step (the paper keeps one draw for the "
                                    "whole rollout)", kind="bool")
     ablation: bool = setting(True, "also learn every random seed with the stiffness exploration off (attractors "
                              "only: --p-factor 0), same demonstrations, noise and rollouts, to check that C-PI2 "
                              "needs its stiffness learning", kind="bool")
+    n_draws: int = setting(4, "with a varied scene (physics vary_* or perturb_force): scenes drawn per update; "
+                           "every rollout of the update, the reused ones re-run, runs in each and is scored by "
+                           "the mean of its costs (common random numbers)", kind="int", lo=1, hi=1000)
+    n_eval_draws: int = setting(20, "with a varied scene: fresh scenes the initial and final policies are evaluated "
+                                "in, noise-free (their expected cost)", kind="int", lo=1, hi=1000)
+    control: bool = setting(True, "with a varied scene: also learn every random seed (and its attractor-only twin) "
+                            "in the deterministic scene, same keys, the predictable case to compare with",
+                            kind="bool")
     n_basis: int = setting(10, "Gaussian basis functions of the movement primitive (the paper's p)", kind="int",
                            lo=3, hi=1000)
     basis_variance: float = setting(0.3, "width of each basis function, a variance in time (the paper's Sigma^T)",
@@ -156,6 +166,11 @@ class PushConfig:
         if self.backend == "warp" and self.physics.get("precision", "float32") != "float32":
             config.refuse("physics.precision", self.physics["precision"], "'float32' on backend 'warp' (MuJoCo Warp "
                           "computes in float32)")
+        if self.varies and self.backend == "mjx":
+            config.refuse("backend", self.backend, "native, warp or auto with a varied scene (physics vary_* or "
+                          "perturb_force: its drawn models run in MuJoCo C or MuJoCo Warp)")
+        if self.varies and self.robot != "pusher":
+            config.refuse("robot", self.robot, "'pusher' with a varied scene")
         if self.backend == "warp" and self.physics.get("controller", "actuators") != "actuators":
             config.refuse("physics.controller", self.physics["controller"], "'actuators' on backend 'warp'")
         return self
@@ -190,6 +205,20 @@ class PushConfig:
             raise config.InputError(str(e).replace(f"{cls.__name__}.", "physics.", 1)) from None
 
     @property
+    def varies(self) -> bool:
+        """The scene varies from rollout to rollout (`saphari_jax.envs.variability`)."""
+        return self.robot == "pusher" and self.physics_config().varies
+
+    @property
+    def runs_control(self) -> bool:
+        """The deterministic control learners run beside the varied ones."""
+        return self.varies and self.control
+
+    def scene_scale(self) -> np.ndarray:
+        """(learners,) 1 for a learner in the varied scene, 0 in the deterministic one (`learner_labels`' order)."""
+        return np.array([0.0 if lb.get("scene") == "deterministic" else 1.0 for lb in self.learner_labels()])
+
+    @property
     def runs_ablation(self) -> bool:
         """The attractor-only learners run beside the configured ones (`ablation`, stiffness noise on)."""
         return self.ablation and self.p_factor > 0
@@ -200,6 +229,10 @@ class PushConfig:
         out = [{"seed": s, **base, "p_factor": self.p_factor, "learner": "c_pi2"} for s in self.seeds]
         if self.runs_ablation:
             out += [{"seed": s, **base, "p_factor": 0.0, "learner": "attractors_only"} for s in self.seeds]
+        if self.varies:
+            out = [{**lb, "scene": "varied"} for lb in out]
+        if self.runs_control:
+            out += [{**lb, "scene": "deterministic"} for lb in out]
         return out
 
     @property
@@ -207,13 +240,16 @@ class PushConfig:
         return self.total_rollouts // (self.n_rollouts - self.n_reuse)
 
     def batch(self, n_learners: int | None = None) -> int:
-        """Rollouts stepped together in one update: learners x (K - sigma new + 1 noise-free)."""
+        """Rollouts stepped together in one update: learners x (K - sigma new + 1 noise-free); in a varied scene
+        learners x (K + 1) x M (the reused rollouts re-run, every rollout in M scenes)."""
         n = len(self.learner_labels()) if n_learners is None else n_learners
+        if self.varies:
+            return n * (self.n_rollouts + 1) * self.n_draws
         return n * (self.n_rollouts - self.n_reuse + 1)
 
     def backend_choice(self, n_learners: int | None = None, warp: bool = True):
         """The engine "auto" takes for this run's batch on this machine (`saphari_jax.engine.choice`)."""
-        return choose_backend(self.batch(n_learners), warp)
+        return choose_backend(self.batch(n_learners), warp, mjx=not self.varies)
 
     def resolved(self, n_learners: int | None = None, warp: bool = True) -> "PushConfig":
         """This config as it runs: backend "auto" replaced (`backend_choice`; `warp` False: never MuJoCo
@@ -273,13 +309,13 @@ def warp_usable() -> bool:
         return False
 
 
-def choose_backend(batch: int, warp: bool = True):
-    """`saphari_jax.engine.choice.choose` for this machine: on a GPU, native threads, MJX or (with `warp`,
-    where it runs) MuJoCo Warp by predicted throughput at `batch`; on a CPU, native."""
+def choose_backend(batch: int, warp: bool = True, mjx: bool = True):
+    """`saphari_jax.engine.choice.choose` for this machine: on a GPU, native threads, MJX (with `mjx`) or (with
+    `warp`, where it runs) MuJoCo Warp by predicted throughput at `batch`; on a CPU, native."""
     from saphari_jax.engine import choice
 
     gpu = on_gpu()
-    return choice.choose(batch, gpu, warp_ok=gpu and warp and warp_usable())
+    return choice.choose(batch, gpu, warp_ok=gpu and warp and warp_usable(), mjx_ok=mjx)
 
 
 def stack_host(*xs):
@@ -354,6 +390,8 @@ def build(cfg: PushConfig, with_ablation: bool = False):
     if with_ablation and cfg.runs_ablation:  # the same learners with the stiffness exploration off
         thetas = thetas + thetas
         hypers = hypers + [dataclasses.replace(cfg, p_factor=0.0).hyper(basis.h.dtype)] * len(cfg.seeds)
+    if with_ablation and cfg.runs_control:  # the same learners again, in the deterministic scene
+        thetas, hypers = thetas + thetas, hypers + hypers
     stack = stack_host
     theta_b = jax.tree.map(stack, *thetas)
     states = jax.vmap(learner.init)(theta_b, jax.tree.map(stack, *hypers))

@@ -197,10 +197,13 @@ def stiffness_claim(init: dict, final: dict) -> dict:
             "pass": bool(rise["window"] >= K_RISE_MIN and rise["after"] <= K_RISE_AFTER_MAX * rise["window"])}
 
 
-def claims(init: dict, final: dict, cost0, cost1, ablation: dict | None = None) -> list[dict]:
+def claims(init: dict, final: dict, cost0, cost1, ablation: dict | None = None, varied: dict | None = None
+           ) -> list[dict]:
     """The paper's statements of Sec. 2.4 checked on the run: statement, measured, pass.
 
     ablation: the attractor-only learners' final summary with "cost" (`ablation_claim`), or None.
+    varied: a varied scene's `varied_summary`: its two stiffness claims (`varied_claims`) replace the
+    deterministic scene's.
     """
     e0, e1 = np.mean(init["window_speed_err"]), np.mean(final["window_speed_err"])
     p0, p1 = np.mean(init["peak_v2"]), np.mean(final["peak_v2"])
@@ -234,8 +237,91 @@ def claims(init: dict, final: dict, cost0, cost1, ablation: dict | None = None) 
                  "measured": "cost ratio initial/final per random seed: "
                              + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
                  "pass": bool(np.all(c1 < c0))})
+    if varied is not None:
+        return rows + varied_claims(varied)
     rows.append(ablation_claim(final, cost1, ablation))
     rows.append(stiffness_claim(init, final))
+    return rows
+
+
+def _window_rise(summ0: dict, summ1: dict, key: str) -> float:
+    """Mean over random seeds of a window metric's change from the initial to the final policies."""
+    return float(np.mean(summ1[f"window_{key}"]) - np.mean(summ0[f"window_{key}"]))
+
+
+def varied_summary(cfg, window, group, c0, r0, c1, r1, expected, push_dir) -> dict:
+    """A varied scene's numbers behind claims (a) and (b), means over random seeds.
+
+    expected: ((costs, results) initial, (costs, results) final), each (learners, draws), in the
+    fresh drawn scenes. Per learner group: the final expected cost and window error over the
+    draws; the noise-free stiffness rise in the window (largest eigenvalue, along and across the
+    push); for the deterministic control, the same from its nominal-scene policies.
+    """
+    import jax
+
+    (e0, er0), (e1, er1) = expected
+    take = lambda tree, idx: jax.tree.map(lambda a: np.asarray(a)[np.asarray(idx)], tree)  # noqa: E731
+    out = {"n_draws": cfg.n_draws, "n_eval_draws": cfg.n_eval_draws,
+           "ranges": {k: v for k, v in cfg.physics_config().__dict__.items()
+                      if k.startswith(("vary_", "perturb_"))}}
+    for name, idx in (("c_pi2", group("c_pi2")), ("attractors_only", group("attractors_only")),
+                      ("control_c_pi2", group("c_pi2", "deterministic")),
+                      ("control_attractors_only", group("attractors_only", "deterministic"))):
+        if not idx:
+            continue
+        v2 = np.asarray(take(er1, idx).trace.obs.xd[..., 1])  # (S, M, N) m/s
+        t = np.asarray(er1.trace.obs.t[0, 0])
+        win = phase_masks(t, window)["window"]
+        s0 = rollout_summary(take(r0, idx), window, cfg.v_target, push_dir=push_dir)
+        s1 = rollout_summary(take(r1, idx), window, cfg.v_target, push_dir=push_dir)
+        out[name] = {
+            "expected_cost_initial": np.mean(np.asarray(e0)[idx], 1).tolist(),
+            "expected_cost": np.mean(np.asarray(e1)[idx], 1).tolist(),
+            "expected_window_speed_err": np.mean(np.abs(v2[..., win] - cfg.v_target), (1, 2)).tolist(),
+            "nominal_cost": np.asarray(c1)[idx].tolist(),
+            "k_rise_window": _window_rise(s0, s1, "k_eig_max_mean"),
+            "k_rise_window_along": _window_rise(s0, s1, "k_along_mean"),
+            "k_rise_window_across": _window_rise(s0, s1, "k_across_mean"),
+        }
+    return out
+
+
+# (b): the largest stiffness eigenvalue's window rise in the varied scene exceeds the deterministic control's by this
+K_EXCESS_MIN = 40.0  # N/m
+
+
+def varied_claims(v: dict) -> list[dict]:
+    """Claims (a) and (b) of a varied scene, against the attractor-only twins and the deterministic control."""
+    a = ("(a) under per-rollout variability C-PI2 needs its stiffness learning: final expected cost over "
+         f"{v['n_eval_draws']} fresh scenes <= {ABLATION_COST_RATIO}x the attractor-only learners' (same seeds, "
+         "noise, rollouts and scenes) and its window error no worse (means over random seeds)")
+    if "attractors_only" not in v:
+        rows = [{"claim": a, "measured": "not run (ablation off)", "pass": False}]
+    else:
+        c, t = v["c_pi2"], v["attractors_only"]
+        r = float(np.mean(c["expected_cost"]) / np.mean(t["expected_cost"]))
+        e1, ea = float(np.mean(c["expected_window_speed_err"])), float(np.mean(t["expected_window_speed_err"]))
+        det = ""
+        if "control_c_pi2" in v and "control_attractors_only" in v:
+            ratio = np.mean(v["control_c_pi2"]["nominal_cost"]) / np.mean(v["control_attractors_only"]["nominal_cost"])
+            det = f"; deterministic scene: {ratio:.3f}x"
+        rows = [{"claim": a, "measured": f"expected cost {np.mean(c['expected_cost']):.4g} vs "
+                                         f"{np.mean(t['expected_cost']):.4g} ({r:.3f}x); window error {e1:.4f} vs "
+                                         f"{ea:.4f} m/s{det}",
+                 "pass": bool(r <= ABLATION_COST_RATIO and e1 <= ea)}]
+    b = ("(b) under per-rollout variability the robot raises its stiffness where the task requires it: the largest "
+         f"stiffness eigenvalue's rise in eq. (24)'s window exceeds the same learners' in the deterministic scene "
+         f"by >= {K_EXCESS_MIN:.0f} N/m (the control's rise is the exploration noise's drift)")
+    if "control_c_pi2" not in v:
+        rows.append({"claim": b, "measured": "not run (control off)", "pass": False})
+        return rows
+    c, d = v["c_pi2"], v["control_c_pi2"]
+    excess = c["k_rise_window"] - d["k_rise_window"]
+    rows.append({"claim": b, "measured": f"{c['k_rise_window']:+.0f} vs {d['k_rise_window']:+.0f} N/m "
+                                         f"(excess {excess:+.0f} N/m); excess along the push "
+                                         f"{c['k_rise_window_along'] - d['k_rise_window_along']:+.0f} N/m, across it "
+                                         f"{c['k_rise_window_across'] - d['k_rise_window_across']:+.0f} N/m",
+                 "pass": bool(excess >= K_EXCESS_MIN)})
     return rows
 
 
@@ -346,21 +432,32 @@ def learning_curve_figure(out: str, rolls, curve, seeds) -> str:
     return path
 
 
-def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = False, physics_check=None):
+def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = False, physics_check=None,
+               expected=None):
     """metrics.json (phases, claims, the GPU preset's physics check where it ran), updates.csv,
     traces.csv, claims.md and the figures of a `push` run (`cfg`: its PushConfig, `window`: eq. (24)'s
-    [t_on, t_off] in s; r0, r1: traced RolloutResults of the initial and learned policies, c0, c1 their costs)."""
+    [t_on, t_off] in s; r0, r1: traced RolloutResults of the initial and learned policies, c0, c1 their costs;
+    `expected`: in a varied scene, ((costs, results) initial, (costs, results) final) of every learner in
+    the fresh drawn scenes, leading (learners, draws))."""
     import jax
 
     s = len(cfg.seeds)
+    labels = cfg.learner_labels()
+    group = lambda learner, scene="varied": [i for i, lb in enumerate(labels)  # noqa: E731
+                                             if lb["learner"] == learner and lb.get("scene", "varied") == scene]
     first = lambda tree, sl: jax.tree.map(lambda a: np.asarray(a)[sl], tree)  # noqa: E731
     abl = None
     push_dir = push_direction(cfg)
-    if cfg.runs_ablation:  # learners S..2S-1: the same seeds with the stiffness exploration off
-        abl = rollout_summary(first(r1, slice(s, 2 * s)), window, cfg.v_target, push_dir=push_dir)
-        abl["cost"] = np.asarray(c1)[s:2 * s].tolist()
+    if cfg.runs_ablation:  # the same seeds with the stiffness exploration off
+        ia = np.array(group("attractors_only"))
+        abl = rollout_summary(first(r1, ia), window, cfg.v_target, push_dir=push_dir)
+        abl["cost"] = np.asarray(c1)[ia].tolist()
+    varied = None
+    if expected is not None:
+        varied = varied_summary(cfg, window, group, c0, r0, c1, r1, expected, push_dir)
     c0, r0, c1, r1 = (first(x, slice(0, s)) for x in (c0, r0, c1, r1))
-    all_rows, rows = rows, [r for r in rows if r.get("learner", "c_pi2") == "c_pi2"]
+    all_rows = rows
+    rows = [r for r in rows if r.get("learner", "c_pi2") == "c_pi2" and r.get("scene", "varied") == "varied"]
     init = rollout_summary(r0, window, cfg.v_target, push_dir=push_dir)
     final = rollout_summary(r1, window, cfg.v_target, x_obj_ref=init["final_box"], push_dir=push_dir)
     if abl is not None:
@@ -380,7 +477,7 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
     ratio = np.asarray(c0) / np.asarray(c1)
     # flag learned policies that stopped pushing the box (bypass detector)
     skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]
-    checked = [{**c, "measured": _na(c["measured"])} for c in claims(init, final, c0, c1, abl)]
+    checked = [{**c, "measured": _na(c["measured"])} for c in claims(init, final, c0, c1, abl, varied)]
     t = np.asarray(r0.trace.obs.t[0])
     metrics = {
         "config": cfg.to_dict(),
@@ -390,6 +487,7 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
         "initial": init,
         "final": final,
         **({"final_attractors_only": abl} if abl is not None else {}),
+        **({"varied_scene": varied} if varied is not None else {}),
         "cost_ratio_initial_over_final": ratio.tolist(),
         "cost_ratio_mean": float(np.mean(ratio)),
         "n_rollouts_diverged_during_learning": int(sum(r["n_diverged"] for r in rows)),

@@ -1,6 +1,6 @@
 """Exploration noise for C-PI2: Gaussian attractor noise and symmetric PSD stiffness noise.
 
-Two stiffness noise models (`NOISE_MODELS`):
+Three stiffness noise models (`NOISE_MODELS`):
 
 * "psd" (the paper's, default): eps^P = s / sqrt(2m) G G^T with G ~ N(0, 1)^(m x m), a
   scaled Wishart draw, so that the diagonal entries have standard deviation s. Every
@@ -11,6 +11,12 @@ Two stiffness noise models (`NOISE_MODELS`):
   theta^P. It can lower stiffness as well as raise it; every executed K(t) stays
   symmetric PSD and, because C-PI2's update is a convex combination of executed
   parameters, so does theta^P.
+* "log_spd" (a diagnostic): log-Euclidean noise, theta^P + eps^P = K^{1/2} expm(S) K^{1/2}
+  with K = theta^P_j (m, m) N/m and S = s_rel (G + G^T) / 2 dimensionless, s_rel = s / (mean
+  eigenvalue of K), so for small s_rel entry ii has standard deviation s K_ii / mean
+  eigenvalue (s where K is isotropic).
+  Zero mean in log space (E[log det] unchanged): it can lower stiffness as well as raise
+  it, and theta^P + eps^P stays SPD wherever K is, with no projection.
 
 The standard deviation of stiffness noise for basis j is `p_factor * p_scale_j`, with
 `p_scale_j` the mean eigenvalue of the initial theta^P_j (the paper: 2 % of the initial
@@ -24,7 +30,7 @@ import jax.numpy as jnp
 
 from saphari_jax import _checks as chk
 
-NOISE_MODELS = ("psd", "sym_proj")
+NOISE_MODELS = ("psd", "sym_proj", "log_spd")
 
 
 def psd_project(k: jax.Array, floor: float = 0.0) -> jax.Array:
@@ -36,6 +42,12 @@ def psd_project(k: jax.Array, floor: float = 0.0) -> jax.Array:
     lam = jnp.maximum(lam, floor)
     out = jnp.einsum("...ab,...b,...cb->...ac", vec, lam, vec)
     return 0.5 * (out + jnp.swapaxes(out, -1, -2))
+
+
+def _sym_apply(a: jax.Array, f) -> jax.Array:
+    """f applied to the eigenvalues of symmetric matrices a (..., m, m)."""
+    lam, vec = jnp.linalg.eigh(a)
+    return jnp.einsum("...ab,...b,...cb->...ac", vec, f(lam), vec)
 
 
 def sample_x(key: jax.Array, shape: tuple, xi_x: jax.Array, dtype=None) -> jax.Array:
@@ -60,7 +72,8 @@ def sample_p(key: jax.Array, theta_p: jax.Array, std: jax.Array, model: str, n_t
       n_time: T, 1 (constant over the rollout) or N (redrawn each step).
 
     Returns:
-      (T, p, m, m) N/m symmetric perturbations with theta_p + eps PSD.
+      (T, p, m, m) N/m symmetric perturbations with theta_p + eps PSD; exactly 0 where
+      std is 0 (and, for "log_spd", where theta_p_j is 0).
 
     Raises:
       TypeError, ValueError: a wrong argument; shapes and dtypes are checked at trace time,
@@ -91,4 +104,13 @@ def _sample_p(key, theta_p, std, model, n_time):
     if model == "sym_proj":
         eps = s * 0.5 * (g + jnp.swapaxes(g, -1, -2))
         return psd_project(theta_p[None] + eps) - theta_p[None]
+    if model == "log_spd":
+        mean = jnp.trace(theta_p, axis1=-2, axis2=-1) / m  # (p,) N/m, mean eigenvalue
+        on = (std > 0) & (mean > 0)
+        s_rel = jnp.where(on, std / jnp.where(on, mean, 1.0), 0.0)[None, :, None, None]
+        root = _sym_apply(theta_p, lambda lam: jnp.sqrt(jnp.maximum(lam, 0.0)))[None]  # K^{1/2}
+        step = _sym_apply(s_rel * 0.5 * (g + jnp.swapaxes(g, -1, -2)), jnp.expm1)  # expm(S) - I
+        eps = root @ step @ root  # Eq. (13): K^{1/2} expm(S) K^{1/2} - K
+        eps = 0.5 * (eps + jnp.swapaxes(eps, -1, -2))
+        return jnp.where(on[None, :, None, None], eps, 0.0)
     raise ValueError(f"noise model {model!r} unknown; allowed: {NOISE_MODELS}")

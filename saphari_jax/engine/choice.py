@@ -51,13 +51,15 @@ def predicted(batch: int, threads: int, model: dict | None = None) -> dict:
     return out
 
 
-def choose(batch: int, gpu: bool, warp_ok: bool, threads: int | None = None, model: dict | None = None) -> Choice:
+def choose(batch: int, gpu: bool, warp_ok: bool, threads: int | None = None, model: dict | None = None,
+           mjx_ok: bool = True) -> Choice:
     """The fastest engine for `batch` rollouts per update.
 
     Args:
       batch: rollouts stepped together in one update (learners x (K - sigma + 1)).
       gpu: JAX's default device is a GPU (MJX and Warp run there).
       warp_ok: MuJoCo Warp is installed and sees a CUDA device.
+      mjx_ok: MJX may run the task (not a varied scene's drawn models).
       threads: CPU threads (default: `cpu_threads()`).
     """
     threads = threads or cpu_threads()
@@ -67,6 +69,8 @@ def choose(batch: int, gpu: bool, warp_ok: bool, threads: int | None = None, mod
     rates = predicted(batch, threads, model)
     if not warp_ok:
         rates.pop("warp", None)
+    if not mjx_ok:
+        rates.pop("mjx", None)
     best = max(rates, key=rates.get)
     shown = ", ".join(f"{k} {_rate(v)}" for k, v in sorted(rates.items(), key=lambda kv: -kv[1]))
     return Choice(best, f"{batch} rollouts an update, {threads} CPU threads; predicted env-steps/s: {shown} "

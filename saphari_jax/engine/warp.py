@@ -154,14 +154,18 @@ class WarpStepper:
         self._buffer_bits = int(t.NEFC | t.NJMAX_NNZ | t.BROADPHASE | t.NARROWPHASE | t.CCD)  # not ITERATIONS
         self.overflowed = False
 
-    def _world(self, b: int, n: int):
-        """Device data, buffers and (on CUDA) the captured control step for B = b worlds, N = n steps."""
-        key = (b, n)
+    def _world(self, b: int, n: int, fields: tuple = ()):
+        """Device data, buffers and (on CUDA) the captured control step for B = b worlds, N = n steps; with
+        `fields`, a model of its own whose fields of those names hold one row per world."""
+        key = (b, n, fields)
         if key in self._batch:
             return self._batch[key]
         wp, mjw, k = self.wp, self.mjw, _kernels()
-        m, mjm = self.m, self.mjm
+        mjm = self.mjm
         with wp.ScopedDevice(self.device):
+            m = mjw.put_model(mjm, batch_sizes={f: b for f in fields}) if fields else self.m
+            if fields:
+                m.opt.warn_overflow = 0
             d = mjw.put_data(mjm, self._mjd, nworld=b, nconmax=self.nconmax, njmax=self.njmax)
             zeros = lambda c: wp.zeros((b, n, c), dtype=wp.float32)  # noqa: E731
             ns = mjm.nsensordata
@@ -174,6 +178,7 @@ class WarpStepper:
                 sacc=wp.zeros((b, max(ns, 1)), dtype=wp.float32),
                 out=Records(zeros(mjm.nq), zeros(mjm.nv), zeros(mjm.nv), *extra),
                 graph=None,
+                m=m,
             )
 
             def record(src, dst, cols, scale=1.0):
@@ -212,15 +217,17 @@ class WarpStepper:
         self._batch[key] = w
         return w
 
-    def run(self, ctrl) -> Records:
+    def run(self, ctrl, fields: dict | None = None, qpos=None) -> Records:
         """Steps B worlds from the model's initial state through ctrl (B, N, nu) (NumPy, or JAX on this device).
 
+        `fields`: model field name -> (B, ...) NumPy values, one row per world (MuJoCo Warp's
+        batched model fields); `qpos`: (B, nq) start positions in place of the model's.
         Returns the `Records` (Warp arrays on the device, overwritten by the next `run` of
         the same shape). A world whose contacts or constraint rows outgrow their buffers
         reruns the batch with both buffers doubled, so no contact is ever dropped.
         """
         for _ in range(MAX_GROWTH):
-            out = self._run(ctrl)
+            out = self._run(ctrl, fields or {}, qpos)
             if not self.overflowed:
                 return out
             self.nconmax, self.njmax = 2 * self.nconmax, 2 * self.njmax
@@ -228,17 +235,24 @@ class WarpStepper:
         raise RuntimeError(f"MuJoCo Warp: contacts still overflow nconmax = {self.nconmax // 2}, "
                            f"njmax = {self.njmax // 2} per world")
 
-    def _run(self, ctrl) -> Records:
+    def _run(self, ctrl, fields: dict, qpos) -> Records:
         wp, mjw = self.wp, self.mjw
         b, n = int(ctrl.shape[0]), int(ctrl.shape[1])
-        w = self._world(b, n)
+        w = self._world(b, n, tuple(sorted(fields)))
+        m = w["m"]
         with wp.ScopedDevice(self.device):
             src = self._to_warp(ctrl)
             wp.copy(w["ctrl"], src)
+            for name, v in fields.items():  # in place: a captured graph keeps reading the same arrays
+                dst = getattr(m, name)
+                dst.assign(wp.array(np.ascontiguousarray(v, np.float32), dtype=dst.dtype, device=self.device))
             if self.keyframe is None:
-                mjw.reset_data(self.m, w["d"])
+                mjw.reset_data(m, w["d"])
             else:
-                mjw.reset_data_keyframe(self.m, w["d"], self.keyframe)
+                mjw.reset_data_keyframe(m, w["d"], self.keyframe)
+            if qpos is not None:
+                w["d"].qpos.assign(wp.array(np.ascontiguousarray(qpos, np.float32), dtype=wp.float32,
+                                            device=self.device))
             w["step"].zero_()
             if w["graph"] is not None:
                 for _ in range(n):

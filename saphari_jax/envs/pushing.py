@@ -31,6 +31,7 @@ import numpy as np
 from saphari_jax._mjx import mjx
 
 from saphari_jax.envs import scene as scenes
+from saphari_jax.envs import variability
 from saphari_jax.envs.scene import box_centre_map, box_centres, box_pose  # noqa: F401 (public names here too)
 from saphari_jax.envs.pushing_config import X_GOAL, X_START, PushingConfig  # noqa: F401 (public names here too)
 from saphari_jax.types import Action, Env, Obs
@@ -75,6 +76,7 @@ def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = N
         _upright_box(spec, sc.box_friction)
     if config.friction_drop > 0:
         _stick_slip_actuator(spec, config)
+    variability.add_perturbation(spec, config, X_START, X_GOAL)  # after the stick-slip: scene actuators first
     scenes.set_options(spec, config)
     return spec
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from saphari_jax.config import setting
 from saphari_jax.envs import scene as scenes
+from saphari_jax.envs.variability import VariabilityFields
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper
@@ -16,9 +17,9 @@ _BOX_JOINTS = ("free", "upright")
 
 
 @dataclasses.dataclass(frozen=True)
-class PushingConfig(scenes.SceneFields):
-    """Scene, rates and solver of the pushing task (`envs.scene.SceneFields`), the pusher's mass and
-    the box's joint."""
+class PushingConfig(VariabilityFields, scenes.SceneFields):
+    """Scene, rates and solver of the pushing task (`envs.scene.SceneFields`), the pusher's mass, the
+    box's joint and the scene's per-rollout variability (`envs.variability`)."""
 
     # the native backend's simulator of this task, "module:class" (`saphari_jax.engine.native.make_simulator`)
     native_simulator: ClassVar[str] = "saphari_jax.envs.pushing_native:NativePushing"
@@ -35,6 +36,12 @@ class PushingConfig(scenes.SceneFields):
                                    lo=0, hi=0.9)
     slip_speed: float = setting(0.005, "box speed along x2 over which the friction falls from static to sliding",
                                 unit="m/s", lo=0, hi=1, lo_open=True, flag=False)
+
+    def validate(self):
+        """`SceneFields.validate`, then the variability's ranges (`VariabilityFields.check_variability`)."""
+        super().validate()
+        self.check_variability(f"{type(self).__name__}.")
+        return self
 
     @property
     def friction_drop_force(self) -> float:

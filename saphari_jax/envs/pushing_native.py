@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from saphari_jax.envs import pushing
+from saphari_jax.envs import pushing, variability
 from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.types import Obs
 
@@ -62,8 +62,9 @@ def native_model(config: pushing.PushingConfig = pushing.PushingConfig()) -> muj
 
 
 def n_scene(config: pushing.PushingConfig) -> int:
-    """Actuators of the scene itself (the stick-slip force), before the 12 impedance ones; their controls are 0."""
-    return int(config.friction_drop > 0)
+    """Actuators of the scene itself (the stick-slip force, the perturbing force), before the 12 impedance
+    ones; the stick-slip's control is 0, the perturbing force's is its force in N (`envs.variability`)."""
+    return int(config.friction_drop > 0) + int(tuple(config.perturb_force) != (0.0, 0.0))
 
 
 def impedance_controls(x_d, k, kappa_v, x0, gcomp) -> jax.Array:
@@ -101,6 +102,11 @@ class NativePushing:
         self.iq = 1 + qadr  # state columns of the pusher's qpos (time comes first)
         self.iv = 1 + m.nq + dadr  # ... and qvel
         self._buf: dict = {}
+        # the perturbing force's control column, and its direction where it acts on the pusher
+        self.perturb_col = (m.actuator(variability.PERTURB).id
+                            if tuple(config.perturb_force) != (0.0, 0.0) else None)
+        self.perturb_dir = (variability.force_direction(config, pushing.X_START, pushing.X_GOAL)
+                            if variability.perturbs_ee(config) else None)
 
     def controls(self, x_d: jax.Array, k: jax.Array, kappa_v: jax.Array) -> jax.Array:
         """ctrl (nu,) of one control step (traceable): the scene's actuators' zeros, then the 12 impedance ones."""
@@ -108,14 +114,16 @@ class NativePushing:
         ctrl = impedance_controls(x_d, k, kappa_v, jnp.asarray(self.x0, dtype), jnp.asarray(self.gcomp, dtype))
         return jnp.concatenate([jnp.zeros((n_scene(self.config),), dtype), ctrl])
 
-    def simulate(self, ctrl: np.ndarray) -> tuple[np.ndarray, None]:
-        """Steps B rollouts: ctrl (B, N, 12) per control step -> (states (B, N * n_sub, nstate), None).
+    def simulate(self, ctrl: np.ndarray, draws=None) -> tuple[np.ndarray, None]:
+        """Steps B rollouts: ctrl (B, N, nu) per control step -> (states (B, N * n_sub, nstate), None).
 
         Row j of the states is the full physics state after physics step j + 1 (no sensors).
+        `draws`: an `envs.variability.Draws` with a leading B, one scene per rollout: a pool of
+        drawn models (one per distinct friction and mass), shifted box starts and the
+        perturbing force in its actuator's controls.
         """
         ctrl = np.asarray(ctrl, np.float64)
         b, n = ctrl.shape[:2]
-        per_step = np.repeat(ctrl, self.n_sub, axis=1)
         if b not in self._buf:
             self._buf[b] = (np.empty((b, n * self.n_sub, self.state0.size)),
                             np.zeros((b, self.model.nv)),
@@ -123,13 +131,34 @@ class NativePushing:
         out, warm, init = self._buf[b]
         if out.shape[1] != n * self.n_sub:
             out = np.empty((b, n * self.n_sub, self.state0.size))
-        mj_rollout.rollout(self.model, self.datas[: max(1, min(self.nthread, b))], init, per_step,
+        model = self.model
+        if draws is not None:
+            ctrl, model, init = self._drawn(ctrl, draws)
+        per_step = np.repeat(ctrl, self.n_sub, axis=1)
+        mj_rollout.rollout(model, self.datas[: max(1, min(self.nthread, b))], init, per_step,
                            initial_warmstart=warm, state=out, persistent_pool=True)
         return out, None
 
-    def observations(self, states: np.ndarray, sens, sched) -> dict:
-        """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre)."""
+    def _drawn(self, ctrl: np.ndarray, draws):
+        """(ctrl with the perturbing force, one model per rollout, start states) of B drawn scenes."""
+        fm = np.stack([np.asarray(draws.friction, np.float64), np.asarray(draws.mass, np.float64)], 1)
+        uniq, inv = np.unique(fm, axis=0, return_inverse=True)
+        pool = variability.drawn_models(self.model, self.config, uniq[:, 0], uniq[:, 1])
+        models = [pool[i] for i in np.ravel(inv)]
+        init = variability.start_states(self.model, self.state0, np.asarray(draws.shift, np.float64))
+        if self.perturb_col is not None:
+            ctrl = ctrl.copy()
+            ctrl[:, :, self.perturb_col] = np.asarray(draws.force, np.float64)
+        return ctrl, models, init
+
+    def observations(self, states: np.ndarray, sens, sched, draws=None) -> dict:
+        """Per control step, float64: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (box centre).
+
+        f_ext is the contact force on the pusher: a perturbing force on it (`draws`) is not part of it.
+        """
         x, xd, f_ext = self.trajectories(states, sched.x_d, sched.k, sched.kappa_v)
+        if draws is not None and self.perturb_dir is not None:
+            f_ext = f_ext - np.asarray(draws.force, np.float64)[..., None] * self.perturb_dir
         return {"x": x, "xd": xd, "f_ext": f_ext, "x_obj": pushing.box_centres(self.model, states, self.n_sub)}
 
     def trajectories(self, states: np.ndarray, sched_x_d, sched_k, sched_kv):

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from saphari_jax.engine.warp import WarpStepper
-from saphari_jax.envs import pushing
+from saphari_jax.envs import pushing, variability
 from saphari_jax.envs.pushing_native import NativePushing
 from saphari_jax.envs.scene import box_centre_map
 from saphari_jax.types import Obs
@@ -56,12 +56,24 @@ class WarpPushing:
         """ctrl (nu,) of one control step (traceable): as `NativePushing.controls`."""
         return self.native.controls(x_d, k, kappa_v)
 
-    def simulate(self, ctrl):
-        """ctrl (B, N, nu) -> (per-control-step `Records` as JAX arrays, None)."""
-        return self.stepper.records(self.stepper.run(ctrl)), None
+    def simulate(self, ctrl, draws=None):
+        """ctrl (B, N, nu) -> (per-control-step `Records` as JAX arrays, None).
 
-    def observations(self, rec, sens, sched) -> dict:
-        """Per control step: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (JAX, float32)."""
+        `draws`: an `envs.variability.Draws` with a leading B, one scene per world: the drawn
+        models' fields batched over the worlds, the shifted box starts and the perturbing
+        force in its actuator's controls (as `NativePushing.simulate`).
+        """
+        if draws is None:
+            return self.stepper.records(self.stepper.run(ctrl)), None
+        ctrl, models, init = self.native._drawn(np.asarray(ctrl, np.float64), draws)
+        fields = {f: np.stack([getattr(mi, f) for mi in models]) for f in variability.BATCHED_FIELDS
+                  if getattr(self.model, f).size}
+        qpos = init[:, 1:1 + self.model.nq]
+        return self.stepper.records(self.stepper.run(ctrl, fields, qpos)), None
+
+    def observations(self, rec, sens, sched, draws=None) -> dict:
+        """Per control step: x, xd (B, N+1, 3), f_ext, x_obj (B, N, 3) (JAX, float32); f_ext is the contact
+        force alone (qfrc_constraint), a perturbing force is not part of it."""
         b = rec.qpos.shape[0]
         q = rec.qpos[:, :, self._qadr]
         x = jnp.concatenate([jnp.broadcast_to(jnp.asarray(self._q0), (b, 1, 3)), q], axis=1) + self.x0

@@ -260,3 +260,132 @@ def make_native_update(learner: CPI2, config, basis: Basis, cost: Cost, evaluate
         evaluate=evaluate, batched=batched)
     update.sim = sim
     return update
+
+
+class Variation(NamedTuple):
+    """How learning meets a scene that varies from rollout to rollout (`envs.variability`).
+
+    Common random numbers: every rollout of an update, the reused ones re-run among them,
+    sees the same `n_draws` drawn scenes, and its costs are their mean.
+    """
+
+    n_draws: int  # M, scenes drawn per update
+    window: tuple  # s, eq. (24)'s [t_on, t_off] (the perturbing pulse starts inside it)
+    x_start: np.ndarray  # (3,) m, the push's start ...
+    x_goal: np.ndarray  # (3,) m, ... and goal (its direction)
+    scale: np.ndarray  # (S,) per learner: 1 draws the ranges, 0 the nominal scene (a deterministic control)
+
+
+DRAW_SALT = 0x5CE  # folded into an update's key for its scene draws (the learner's own keys stay as they are)
+
+
+def draws_fn(config, var: Variation, dtype) -> Callable:
+    """(key, scale) -> `variability.Draws` of M scenes (traceable)."""
+    from saphari_jax.envs import variability
+
+    def f(key, scale):
+        return variability.draw(key, config, var.n_draws, var.window, var.x_start, var.x_goal, scale, dtype)
+
+    return f
+
+
+def _mean_over_draws(res: RolloutResult, axis: int) -> RolloutResult:
+    """A rollout's result averaged over its drawn scenes (`axis`): costs and metrics their mean, diverged if
+    any draw diverged."""
+    mean = lambda a: jnp.mean(a, axis=axis)  # noqa: E731
+    return RolloutResult(q=mean(res.q), ctrl=mean(res.ctrl), phi=mean(res.phi),
+                         metrics={k: mean(v) for k, v in res.metrics.items()},
+                         diverged=jnp.any(res.diverged, axis=axis), trace=None)
+
+
+def _observe_drawn(sim, sched: Schedule, draws, dtype) -> dict:
+    """Simulates schedules (S, R, ...) in drawn scenes (S, M, ...): S R M rollouts; observations (S, R, M, ...)."""
+    s, r = sched.kappa_v.shape[:2]
+    m = draws.friction.shape[1]
+    tile = lambda a: np.broadcast_to(np.asarray(a)[:, :, None], (s, r, m) + a.shape[2:]).reshape(  # noqa: E731
+        (s * r * m,) + a.shape[2:])
+    spread = lambda a: np.broadcast_to(np.asarray(a)[:, None], (s, r, m) + a.shape[2:]).reshape(  # noqa: E731
+        (s * r * m,) + a.shape[2:])
+    flat = jax.tree.map(tile, sched)
+    d = jax.tree.map(spread, draws)
+    states, sens = sim.simulate(flat.ctrl, d)
+    obs = sim.observations(states, sens, flat, d)
+    return {k: jnp.asarray(np.asarray(v).reshape((s, r, m) + v.shape[1:]), dtype) for k, v in obs.items()}
+
+
+def make_varied_update(learner: CPI2, config, basis: Basis, cost: Cost, var: Variation, evaluate: bool = True,
+                       nthread: Optional[int] = None, engine: str = "native") -> Callable:
+    """`make_native_update(..., batched=True)` in a varied scene, with common random numbers (`Variation`).
+
+    Per update and learner: M scenes are drawn from the update's key (the attractor-only
+    twins of a seed, sharing its keys, see the same ones); the K - sigma new rollouts, the
+    noise-free one and the sigma reused ones all run in each, and the reused ones' costs
+    are replaced by their re-run's before `tell` ranks them. Returns a host-side
+    `update(state, cost_params, key) -> (state, UpdateInfo)` over S learners.
+    """
+    _n_steps_check("make_varied_update", config, basis)
+    sim = make_simulator(config, nthread, engine)
+    dtype = _dtype()
+    sched_b = jax.vmap(_schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls,
+                                    jnp.asarray(sim.x0, dtype), dtype))
+    score_one = _score_fn(cost, config.dt, config.bound, False, sim.obs_type)
+    draw = draws_fn(config, var, dtype)
+    sigma = learner.n_reuse
+
+    def ask_one(state, key, scale):
+        params, state, batch, keys = learn.ask_batch(learner, state, key, evaluate)
+        buf = state.buffer
+        old = CDMPParams(buf.theta_x, buf.theta_p, jnp.broadcast_to(state.theta.kappa_v, (sigma,)))
+        full = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), old, batch)
+        keys = jnp.concatenate([jax.random.split(jax.random.fold_in(key, 1), sigma), keys])
+        return params, state, sched_b(full, keys), draw(jax.random.fold_in(key, DRAW_SALT), scale)
+
+    def tell_one(state, params, cost_params, obs, sched):
+        per = jax.vmap(jax.vmap(score_one, in_axes=(None, 0, None)), in_axes=(None, 0, 0))
+        res = _mean_over_draws(per(cost_params, obs, sched), 1)  # (R,) rollouts: [reused, new, noise-free]
+        buf = state.buffer._replace(q=res.q[:sigma], ctrl=res.ctrl[:sigma], phi=res.phi[:sigma])
+        rest = jax.tree.map(lambda a: a[sigma:], res)
+        return learn.tell_batch(learner, state._replace(buffer=buf), params, rest, evaluate)
+
+    ask = jax.jit(jax.vmap(ask_one))
+    tell = jax.jit(jax.vmap(tell_one))
+    scale = jnp.asarray(var.scale, dtype)
+
+    def update(state, cost_params, key):
+        params, state, sched, draws = ask(state, key, scale)
+        _check(False, sched.asym)
+        return tell(state, params, cost_params, _observe_drawn(sim, sched, draws, dtype), sched)
+
+    update.sim = sim
+    return update
+
+
+def make_varied_eval(config, basis: Basis, cost: Cost, sim=None, nthread: Optional[int] = None,
+                     engine: str = "native") -> Callable:
+    """`evaluate(theta, cost_params, draws) -> (total cost (S, M), RolloutResult (S, M) with traces)`: S
+    noise-free CDMPs, each in the M drawn scenes `draws` (leading S, M) of its learner."""
+    _n_steps_check("make_varied_eval", config, basis)
+    sim = sim if sim is not None else make_simulator(config, nthread, engine)
+    dtype = _dtype()
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    result_one = _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
+
+    @jax.jit
+    def schedules(theta):
+        params = CDMPParams(theta.theta_x[:, None, None], theta.theta_p[:, None, None], theta.kappa_v[:, None])
+        keys = jax.random.split(jax.random.key(0), theta.kappa_v.shape[0])[:, None]
+        return jax.vmap(jax.vmap(sched_one))(params, keys)  # (S, 1, ...)
+
+    @jax.jit
+    def results(cost_params, obs, sched):
+        one = jax.vmap(result_one, in_axes=(None, 0, None))  # over the M scenes
+        res = jax.vmap(one)(cost_params, jax.tree.map(lambda a: a[:, 0], obs), jax.tree.map(lambda a: a[:, 0], sched))
+        return learn.total_cost(res), res
+
+    def evaluate(theta: CDMPParams, cost_params, draws):
+        sched = schedules(theta)
+        _check(False, sched.asym)
+        return results(cost_params, _observe_drawn(sim, sched, draws, dtype), sched)
+
+    evaluate.sim = sim
+    return evaluate
