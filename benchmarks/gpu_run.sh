@@ -10,11 +10,36 @@
 # sweep:  the 1024-learner sweep through the CLI (4 noise levels x 256 random seeds x 150 rollouts,
 #         --backend auto), wall time in OUT/sweep1024/wall_s.txt
 # push:   the default `saphari-jax push` through the CLI (--backend auto), wall time in OUT/push_default/wall_s.txt
+# vary NAME...: learning in a varied scene (benchmarks/vary_runs.json: NAME -> push flags), each a whole
+#         `saphari-jax push` with its attractor-only twins and its deterministic control, the NAMEs side by
+#         side; runs live in results/vary/NAME and resume where an earlier call stopped (VARY_LIMIT s, default
+#         540); a finished run's outputs are copied to OUT/vary/NAME
 # Each part merges its rows into OUT/engines.json.
 set -u
 out=${1:?OUT folder}; shift
 mkdir -p "$out"
 bench() { python3 -m benchmarks.bench_engines --out "$out" --merge "$@" 2>&1 | grep -v '^Warp CUDA'; }
+if [ "${1:-}" = vary ]; then
+  shift
+  for name in "$@"; do
+    flags=$(python3 -c "import json,sys; print(' '.join(json.load(open('benchmarks/vary_runs.json'))[sys.argv[1]]))" "$name")
+    mkdir -p "results/vary"
+    # shellcheck disable=SC2086
+    timeout "${VARY_LIMIT:-540}" python3 -m saphari_jax.cli push --resume --no-progress --no-video \
+      --out "results/vary/$name" $flags > "results/vary/$name.log" 2>&1 &
+  done
+  wait
+  for name in "$@"; do
+    tail -4 "results/vary/$name.log"
+    if [ -f "results/vary/$name/claims.md" ]; then
+      mkdir -p "$out/vary/$name"
+      cp results/vary/$name/{metrics.json,claims.md,updates.csv,learning_curve.png,velocity.png,stiffness.png} "$out/vary/$name/" 2>/dev/null
+      cp "results/vary/$name.log" "$out/vary/$name/push.log"
+      sed -i "s#results/vary/#OUT/vary/#g" "$out/vary/$name/push.log"
+    fi
+  done
+  exit 0
+fi
 for part in "$@"; do
   case $part in
     native) bench --parts native arm --arm-batches 16 512 ;;

@@ -4,6 +4,7 @@
     python -m benchmarks.probe_stiffness --only default sym_proj_0.05 --seeds 0 1 --rollouts 200
     python -m benchmarks.probe_stiffness --scaled                # what stiffness buys, no learning (seconds)
     python -m benchmarks.probe_stiffness --randomised            # the same under a box never alike (a minute)
+    python -m benchmarks.probe_stiffness --variability           # ... under each family of scene draws (minutes)
 
 Every candidate is a whole `saphari-jax push` run (its own folder under --out) whose learners run
 beside the same learners with the stiffness exploration off (`PushConfig.ablation`). Per candidate
@@ -79,7 +80,12 @@ def main() -> None:
     ap.add_argument("--scaled", action="store_true", help="only the scaled-stiffness table (no learning)")
     ap.add_argument("--randomised", action="store_true",
                     help="only the scaled-stiffness table under per-rollout friction draws (no learning)")
+    ap.add_argument("--variability", action="store_true",
+                    help="only the scaled-stiffness table under each family of per-rollout draws (no learning)")
     args = ap.parse_args()
+    if args.variability:
+        variability(Path(args.results) / f"probe_stiffness_variability{args.tag}.json")
+        return
     if args.scaled:
         scaled(Path(args.results) / "probe_stiffness_scaled.json")
         return
@@ -223,6 +229,101 @@ def randomised(out: Path) -> list[dict]:
     report.write_json(str(out), {"software": report.software(), "command": "python -m benchmarks.probe_stiffness "
                                  "--randomised", "rows": rows})
     return rows
+
+
+# one family of per-rollout draws each (`saphari_jax.envs.variability`), and all of them at once: what a real
+# push meets (a box placed "approximately" 5 cm away, a table whose friction differs from trial to trial, an
+# unplanned push on the hand or the box), each range an assumption stated here
+FAMILIES = {
+    "friction 0.25-0.75": {"vary_friction": (-0.25, 0.25)},
+    "mass 0.25-2 kg": {"vary_mass": (-0.25, 1.5)},
+    "placement along +-2 cm": {"vary_along": (-0.02, 0.02)},
+    "placement across +-8 mm": {"vary_across": (-0.008, 0.008)},
+    "force on the hand across 5-20 N": {"perturb_force": (5.0, 20.0)},
+    "force on the hand along 5-20 N": {"perturb_force": (5.0, 20.0), "perturb_direction": "along"},
+    "force on the box along 5-20 N": {"perturb_force": (5.0, 20.0), "perturb_on": "box",
+                                      "perturb_direction": "along"},
+    "all of the above (hand across)": {"vary_friction": (-0.25, 0.25), "vary_mass": (-0.25, 1.5),
+                                       "vary_along": (-0.02, 0.02), "vary_across": (-0.008, 0.008),
+                                       "perturb_force": (5.0, 20.0)},
+}
+FAMILY_DRAWS = 20  # scenes per family, the same for every stiffness scale
+BREAK_EVEN_MAX = 1.5  # a family is learned only where stiffness pays at w_vel x this or less
+
+
+def variability(out: Path, scales: tuple = (1.0, 2.0, 4.0), w_vel: float | None = None) -> list[dict]:
+    """The ramp with its stiffness scaled by 1, 2 and 4 in each family's drawn scenes (`FAMILIES`): window
+    cost terms averaged over FAMILY_DRAWS scenes and the factor w_vel would need for the stiffer ramp to pay
+    inside the window (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from benchmarks.probe_scene import candidates
+    from experiments import push, report
+    from saphari_jax.basis import make_basis
+    from saphari_jax.cdmp import CDMPParams
+    from saphari_jax.costs import pushing_cost
+    from saphari_jax.engine import native
+
+    rows = []
+    for family, phys in {"none (deterministic)": {}, **FAMILIES}.items():
+        over = {"w_vel": w_vel} if w_vel is not None else {}
+        cfg = push.PushConfig(backend="native", physics=phys, **over).validate()
+        pcfg = cfg.physics_config()
+        basis = make_basis(cfg.n_basis, pcfg.duration, pcfg.dt, cfg.basis_variance)
+        th = candidates(cfg, basis)["ramp_0.1"]
+        n = len(scales)
+        theta = CDMPParams(jnp.stack([th.theta_x] * n), jnp.stack([th.theta_p * a for a in scales]),
+                           jnp.stack([th.kappa_v] * n))
+        w = push.make_weights(cfg, jnp.float64)
+        w = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), w)
+        var = push.variation(dataclasses.replace(cfg, seeds=(0,)))._replace(n_draws=FAMILY_DRAWS if phys else 1)
+        one = native.draws_fn(pcfg, var, jnp.float64)(jax.random.key(2024), jnp.float64(1.0))
+        draws = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), one)  # every scale: the same scenes
+        _, res = native.make_varied_eval(pcfg, basis, pushing_cost("force"))(theta, w, draws)
+        met = jax.device_get(res.metrics)
+        t = np.asarray(res.trace.obs.t[0, 0])
+        win = report.phase_masks(t, push.target_window(cfg))["window"]
+        wt = {"gain": (float(w.w_gain[0]), "k_eig"), "ext": (float(w.w_ext[0]), "f_ext"),
+              "vel": (float(w.w_vel[0]), "vel_err")}
+        base = None
+        for i, a in enumerate(scales):
+            terms = {f"window_{k}": float(wk * np.mean(np.sum(np.asarray(met[key])[i][:, win], axis=1)))
+                     for k, (wk, key) in wt.items()}
+            v2 = np.asarray(res.trace.obs.xd[i, :, :, 1])
+            err = np.mean(np.abs(v2[:, win] - cfg.v_target), axis=1)  # (draws,)
+            r = {"family": family, "physics": phys, "stiffness_scale": a, "n_draws": int(err.size),
+                 "w_vel": cfg.w_vel, "window_speed_err_mean": float(np.mean(err)),
+                 "window_speed_err_spread": float(np.ptp(err)), **terms}
+            if base is None:
+                base = r
+            else:
+                saved = base["window_vel"] - r["window_vel"]
+                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
+                r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None
+            rows.append(r)
+            print(f"probe_stiffness --variability: {family}, K x{a:g}: window |v2 - 0.1| "
+                  f"{r['window_speed_err_mean']:.4f} m/s (spread {r['window_speed_err_spread']:.4f}); pays if w_vel x "
+                  f"{r.get('break_even_w_vel_factor')}", flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    report.write_json(str(out), {"software": report.software(), "command": "python -m benchmarks.probe_stiffness "
+                                 "--variability", "draws_per_family": FAMILY_DRAWS, "rows": rows})
+    write_variability_md(rows, out.with_suffix(".md"))
+    return rows
+
+
+def write_variability_md(rows: list, path: Path) -> None:
+    """The family table as markdown: per family and stiffness scale, the window error and the break-even."""
+    lines = ["| draws | K scale | window mean abs(v2 - 0.1), m/s (spread) | break-even w_vel factor |",
+             "| --- | --- | --- | --- |"]
+    for r in rows:
+        be = r.get("break_even_w_vel_factor", "")
+        be = "" if r["stiffness_scale"] == 1.0 else ("never (no saving)" if be is None else f"{be:.2f}")
+        lines.append(f"| {r['family']} | x{r['stiffness_scale']:g} | {r['window_speed_err_mean']:.4f} "
+                     f"({r['window_speed_err_spread']:.4f}) | {be} |")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def write(rows: list, base: Path) -> None:

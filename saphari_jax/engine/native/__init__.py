@@ -298,19 +298,39 @@ def _mean_over_draws(res: RolloutResult, axis: int) -> RolloutResult:
                          diverged=jnp.any(res.diverged, axis=axis), trace=None)
 
 
-def _observe_drawn(sim, sched: Schedule, draws, dtype) -> dict:
-    """Simulates schedules (S, R, ...) in drawn scenes (S, M, ...): S R M rollouts; observations (S, R, M, ...)."""
+def _observe_drawn(sim, sched: Schedule, draws, dtype, scale=None) -> dict:
+    """Simulates schedules (S, R, ...) in drawn scenes (S, M, ...); observations (S, R, M, ...).
+
+    `scale` (S,): learners with 0 (a deterministic control) see M copies of the nominal scene,
+    simulated once and repeated; the others' S R M rollouts are simulated.
+    """
     s, r = sched.kappa_v.shape[:2]
     m = draws.friction.shape[1]
-    tile = lambda a: np.broadcast_to(np.asarray(a)[:, :, None], (s, r, m) + a.shape[2:]).reshape(  # noqa: E731
-        (s * r * m,) + a.shape[2:])
-    spread = lambda a: np.broadcast_to(np.asarray(a)[:, None], (s, r, m) + a.shape[2:]).reshape(  # noqa: E731
-        (s * r * m,) + a.shape[2:])
-    flat = jax.tree.map(tile, sched)
-    d = jax.tree.map(spread, draws)
+    varied = np.ones(s, bool) if scale is None else np.asarray(scale) != 0
+    groups = [(np.flatnonzero(varied), m), (np.flatnonzero(~varied), 1)]
+    flats, parts = [], []
+    for idx, mm in groups:
+        if idx.size == 0:
+            continue
+        rows = lambda a, mm=mm, idx=idx: np.broadcast_to(  # noqa: E731
+            np.asarray(a)[idx][:, :, None], (idx.size, r, mm) + a.shape[2:]).reshape((-1,) + a.shape[2:])
+        scenes = lambda a, mm=mm, idx=idx: np.broadcast_to(  # noqa: E731
+            np.asarray(a)[idx][:, None, :mm], (idx.size, r, mm) + a.shape[2:]).reshape((-1,) + a.shape[2:])
+        flats.append((jax.tree.map(rows, sched), jax.tree.map(scenes, draws)))
+        parts.append((idx, mm))
+    cat = lambda *a: np.concatenate(a)  # noqa: E731
+    flat = jax.tree.map(cat, *[f for f, _ in flats])
+    d = jax.tree.map(cat, *[g for _, g in flats])
     states, sens = sim.simulate(flat.ctrl, d)
-    obs = sim.observations(states, sens, flat, d)
-    return {k: jnp.asarray(np.asarray(v).reshape((s, r, m) + v.shape[1:]), dtype) for k, v in obs.items()}
+    obs = {k: np.asarray(v) for k, v in sim.observations(states, sens, flat, d).items()}
+    out = {k: np.empty((s, r, m) + v.shape[1:], v.dtype) for k, v in obs.items()}
+    start = 0
+    for idx, mm in parts:
+        n = idx.size * r * mm
+        for k, v in obs.items():
+            out[k][idx] = v[start:start + n].reshape((idx.size, r, mm) + v.shape[1:])  # mm = 1 repeats over M
+        start += n
+    return {k: jnp.asarray(v, dtype) for k, v in out.items()}
 
 
 def make_varied_update(learner: CPI2, config, basis: Basis, cost: Cost, var: Variation, evaluate: bool = True,
@@ -354,7 +374,7 @@ def make_varied_update(learner: CPI2, config, basis: Basis, cost: Cost, var: Var
     def update(state, cost_params, key):
         params, state, sched, draws = ask(state, key, scale)
         _check(False, sched.asym)
-        return tell(state, params, cost_params, _observe_drawn(sim, sched, draws, dtype), sched)
+        return tell(state, params, cost_params, _observe_drawn(sim, sched, draws, dtype, var.scale), sched)
 
     update.sim = sim
     return update
