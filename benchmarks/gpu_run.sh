@@ -12,8 +12,9 @@
 # push:   the default `saphari-jax push` through the CLI (--backend auto), wall time in OUT/push_default/wall_s.txt
 # vary NAME...: learning in a varied scene (benchmarks/vary_runs.json: NAME -> push flags), each a whole
 #         `saphari-jax push` with its attractor-only twins and its deterministic control, the NAMEs side by
-#         side; runs live in results/vary/NAME and resume where an earlier call stopped (VARY_LIMIT s, default
-#         540); a finished run's outputs are copied to OUT/vary/NAME
+#         side, each on its share of the cores; runs live in results/vary/NAME and resume where an earlier
+#         call stopped (VARY_LIMIT s, default 540); outputs and checkpoint are copied to OUT/vary/NAME (a run
+#         can go on elsewhere: `saphari-jax push --resume --out` that folder)
 # Each part merges its rows into OUT/engines.json.
 set -u
 out=${1:?OUT folder}; shift
@@ -21,22 +22,24 @@ mkdir -p "$out"
 bench() { python3 -m benchmarks.bench_engines --out "$out" --merge "$@" 2>&1 | grep -v '^Warp CUDA'; }
 if [ "${1:-}" = vary ]; then
   shift
+  ncpu=$(nproc); per=$(( ncpu / $# )); i=0
   for name in "$@"; do
     flags=$(python3 -c "import json,sys; print(' '.join(json.load(open('benchmarks/vary_runs.json'))[sys.argv[1]]))" "$name")
     mkdir -p "results/vary"
+    lo=$(( i * per )); hi=$(( i == $# - 1 ? ncpu - 1 : lo + per - 1 )); i=$(( i + 1 ))
+    # each run on its own cores: MuJoCo's thread pools do not share cores well
     # shellcheck disable=SC2086
-    timeout "${VARY_LIMIT:-540}" python3 -m saphari_jax.cli push --resume --no-progress --no-video \
-      --out "results/vary/$name" $flags > "results/vary/$name.log" 2>&1 &
+    timeout "${VARY_LIMIT:-540}" taskset -c "$lo-$hi" python3 -m saphari_jax.cli push --resume --no-progress \
+      --no-video --out "results/vary/$name" $flags >> "results/vary/$name.log" 2>&1 &
   done
   wait
   for name in "$@"; do
-    tail -4 "results/vary/$name.log"
-    if [ -f "results/vary/$name/claims.md" ]; then
-      mkdir -p "$out/vary/$name"
-      cp results/vary/$name/{metrics.json,claims.md,updates.csv,learning_curve.png,velocity.png,stiffness.png} "$out/vary/$name/" 2>/dev/null
-      cp "results/vary/$name.log" "$out/vary/$name/push.log"
-      sed -i "s#results/vary/#OUT/vary/#g" "$out/vary/$name/push.log"
-    fi
+    tail -2 "results/vary/$name.log"
+    mkdir -p "$out/vary/$name"
+    for f in metrics.json claims.md updates.csv learning_curve.png velocity.png stiffness.png checkpoint.npz; do
+      [ -f "results/vary/$name/$f" ] && cp "results/vary/$name/$f" "$out/vary/$name/"
+    done
+    sed "s#results/vary/#OUT/vary/#g" "results/vary/$name.log" > "$out/vary/$name/push.log"
   done
   exit 0
 fi

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from experiments import push
-from experiments.pushing_task import PushConfig, build, target_window
+from experiments.pushing_task import PushConfig, build
 from saphari_jax import config
 from saphari_jax.engine import native
 from saphari_jax.envs import pushing, pushing_native
@@ -28,7 +28,7 @@ from saphari_jax.envs.pushing_config import X_GOAL, X_START, PushingConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
-# a varied 2 s scene (the pusher meets the box after about 0.6 s): every family on
+# a varied 2 s scene, every family on
 PHYS = {"duration": 2.0, "vary_friction": [-0.2, 0.3], "vary_mass": [-0.2, 0.5], "vary_along": [-0.01, 0.01],
         "vary_across": [-0.005, 0.005], "perturb_force": [2.0, 5.0]}
 CFG = PushConfig(seeds=(0, 1), physics=PHYS, demo_t_start=0.1, demo_t_move=1.5, total_rollouts=20,
@@ -69,7 +69,8 @@ def float_fields(m: mujoco.MjModel) -> dict:
 
 @pytest.mark.parametrize("kw", [dict(box_joint="free"), dict(box_joint="upright"),
                                 dict(box_joint="free", friction_drop=0.3),
-                                dict(box_joint="upright", friction_drop=0.3, perturb_force=(1.0, 2.0))])
+                                dict(box_joint="upright", friction_drop=0.3, perturb_force=(1.0, 2.0)),
+                                dict(scene="cube", box_joint="free", perturb_on="box", perturb_force=(1.0, 2.0))])
 def test_drawn_models_equal_compiled_models(kw):
     """Each drawn model is the model compiled with that box mass and friction, field by field."""
     base = PushingConfig(duration=1.0, **kw)
@@ -295,39 +296,63 @@ def _assert_trees_close(a, b, rtol=1e-9, atol=1e-9):
             np.testing.assert_allclose(x, y, rtol=rtol, atol=atol)
 
 
-def test_varied_update_at_scale_zero_is_the_plain_update(built):
+@pytest.fixture(scope="module")
+def updates(built):
+    """The plain batched update in the nominal scene, and varied updates at scales (0, 0), (1, 1) and (1, 0)."""
+    b = built
+    out = {"plain": native.make_native_update(b["learner"], NOMINAL, b["basis"], b["cost"], batched=True, nthread=2)}
+    for name, scale in (("zero", [0.0, 0.0]), ("one", [1.0, 1.0]), ("mixed", [1.0, 0.0])):
+        var = b["var"]._replace(scale=np.array(scale))
+        out[name] = native.make_varied_update(b["learner"], b["pc"], b["basis"], b["cost"], var, nthread=2)
+    return out
+
+
+class Spy:
+    """Records the draws (and batch size) of every `simulate` call of a simulator."""
+
+    def __init__(self, sim):
+        self.sim, self.inner, self.seen = sim, sim.simulate, []
+
+    def __enter__(self):
+        def simulate(ctrl, draws=None):
+            self.seen.append((np.shape(ctrl)[0], jax.tree.map(np.array, draws)))
+            return self.inner(ctrl, draws)
+
+        self.sim.simulate = simulate
+        return self
+
+    def __exit__(self, *exc):
+        self.sim.simulate = self.inner
+
+
+def test_varied_update_at_scale_zero_is_the_plain_update(built, updates):
     """Scale 0 (the deterministic control): the same learner states as make_native_update over 3 updates."""
     b = built
-    var = b["var"]._replace(scale=np.zeros(2))
-    varied = native.make_varied_update(b["learner"], b["pc"], b["basis"], b["cost"], var, nthread=2)
-    plain = native.make_native_update(b["learner"], NOMINAL, b["basis"], b["cost"], batched=True, nthread=2)
     s_v = s_p = b["states"]
-    for n in range(3):
-        keys = jax.random.split(jax.random.key(10 + n), 2)
-        s_v, i_v = varied(s_v, b["w"], keys)
-        s_p, i_p = plain(s_p, b["w"], keys)
-        _assert_trees_close(i_v, i_p)
-        _assert_trees_close(s_v, s_p)
+    with Spy(updates["zero"].sim) as spy:
+        for n in range(3):
+            keys = jax.random.split(jax.random.key(10 + n), 2)
+            s_v, i_v = updates["zero"](s_v, b["w"], keys)
+            s_p, i_p = updates["plain"](s_p, b["w"], keys)
+            _assert_trees_close(i_v, i_p)
+            _assert_trees_close(s_v, s_p)
     assert np.abs(np.asarray(s_p.theta.theta_x) - np.asarray(b["states"].theta.theta_x)).max() > 1e-3
+    s = b["pc"].scene_spec
+    for _, d in spy.seen:  # nominal scenes only
+        assert np.all(d.friction == s.box_friction) and np.all(d.mass == s.box_mass)
+        assert np.all(d.shift == 0) and np.all(d.force == 0)
 
 
-def test_twins_share_draws(built):
+def test_twins_share_draws(built, updates):
     """Scale 1: learners given the same key see the same drawn scenes; other keys, other scenes."""
     b = built
-    varied = native.make_varied_update(b["learner"], b["pc"], b["basis"], b["cost"], b["var"], nthread=2)
-    sim, seen = varied.sim, []
-    inner = sim.simulate
-
-    def spy(ctrl, draws=None):
-        seen.append(jax.tree.map(np.array, draws))
-        return inner(ctrl, draws)
-
-    sim.simulate = spy
     m, r = b["cfg"].n_draws, b["cfg"].n_rollouts + 1
     ka, kb = jax.random.key(5), jax.random.key(6)
-    varied(b["states"], b["w"], jnp.stack([ka, ka]))
-    varied(b["states"], b["w"], jnp.stack([ka, kb]))
-    per = [jax.tree.map(lambda a: a.reshape((2, r, m) + a.shape[1:]), d) for d in seen]
+    with Spy(updates["one"].sim) as spy:
+        updates["one"](b["states"], b["w"], jnp.stack([ka, ka]))
+        updates["one"](b["states"], b["w"], jnp.stack([ka, kb]))
+    assert [n for n, _ in spy.seen] == [2 * r * m] * 2
+    per = [jax.tree.map(lambda a: a.reshape((2, r, m) + a.shape[1:]), d) for _, d in spy.seen]
     draw = native.draws_fn(b["pc"], b["var"], jnp.float64)
     want_a = draw(jax.random.fold_in(ka, native.DRAW_SALT), 1.0)
     for d in per:  # every rollout of a learner meets the same M scenes
@@ -342,6 +367,36 @@ def test_twins_share_draws(built):
     assert np.all(other.friction[1, 0] != other.friction[0, 0]) and np.all(other.mass[1, 0] != other.mass[0, 0])
     s = b["pc"].scene_spec
     assert np.all(same.mass[0, 0] != s.box_mass) and np.any(same.force != 0)  # scale 1 did vary the scene
+
+
+def test_mixed_scales_match_their_own_kind(built, updates):
+    """Learners at scale 1 and 0 in one call: each as in a call of its own kind (varied, plain); the nominal
+    learner's scene is simulated once, not M times."""
+    b = built
+    m, r = b["cfg"].n_draws, b["cfg"].n_rollouts + 1
+    s_x = s_1 = s_p = b["states"]
+    with Spy(updates["mixed"].sim) as spy:
+        for n in range(2):
+            keys = jax.random.split(jax.random.key(20 + n), 2)
+            s_x, i_x = updates["mixed"](s_x, b["w"], keys)
+            s_1, i_1 = updates["one"](s_1, b["w"], keys)
+            s_p, i_p = updates["plain"](s_p, b["w"], keys)
+            first = lambda t: jax.tree.map(lambda a: a[:1], t)  # noqa: E731
+            second = lambda t: jax.tree.map(lambda a: a[1:], t)  # noqa: E731
+            _assert_trees_close(first(s_x), first(s_1))
+            _assert_trees_close(first(i_x), first(i_1))
+            _assert_trees_close(second(s_x), second(s_p))
+            _assert_trees_close(second(i_x), second(i_p))
+    assert [n for n, _ in spy.seen] == [r * m + r] * 2
+    draw = native.draws_fn(b["pc"], b["var"], jnp.float64)
+    want = draw(jax.random.fold_in(keys[0], native.DRAW_SALT), 1.0)  # learner 0's M scenes in the last call
+    got = spy.seen[-1][1]
+    sc = b["pc"].scene_spec
+    for g, w_ in zip(got, want):
+        np.testing.assert_allclose(g[:r * m].reshape((r, m) + g.shape[1:]),
+                                   np.broadcast_to(np.asarray(w_), (r,) + w_.shape), rtol=1e-14, atol=1e-15)
+    assert np.all(got.friction[r * m:] == sc.box_friction) and np.all(got.force[r * m:] == 0)
+    assert np.abs(np.asarray(i_1.eval_cost)[0] - np.asarray(i_p.eval_cost)[0]) > 1e-6 * abs(float(i_p.eval_cost[0]))
 
 
 # 7. MuJoCo Warp against MuJoCo C
@@ -364,10 +419,39 @@ def test_warp_matches_native_under_draws(built):
     assert c_n.shape == c_w.shape == (2, 2)
     x_n, x_w = np.asarray(r_n.trace.obs.x_obj), np.asarray(r_w.trace.obs.x_obj)
     assert np.all(np.abs(x_n[..., -1, :2] - x_n[..., 0, :2]).max(-1) > 0.05)  # the box was pushed
-    assert np.linalg.norm(x_n[..., -1, :] - x_w[..., -1, :], axis=-1).max() < 5e-3
+    gap = np.linalg.norm(x_n - x_w, axis=-1)  # (S, M, N) m
+    assert gap[..., 0].max() < 1e-5  # the same shifted start (float32 rounding)
+    assert gap[..., -1].max() < 5e-3 and gap.max() < 5e-3
     np.testing.assert_allclose(np.asarray(c_w), np.asarray(c_n), rtol=0.01)
     # the draws matter: the scenes' costs differ by more than the engines do
     assert np.abs(np.asarray(c_n)[:, 0] - np.asarray(c_n)[:, 1]).max() > 0.01 * np.abs(np.asarray(c_n)).max()
+
+
+# the report's claims
+
+
+def test_varied_claims():
+    from experiments import report
+
+    def group(cost, err, rise):
+        return {"expected_cost": cost, "expected_window_speed_err": err, "nominal_cost": cost,
+                "k_rise_window": rise, "k_rise_window_along": rise, "k_rise_window_across": 0.0}
+
+    v = {"n_eval_draws": 20, "c_pi2": group([90.0, 80.0], [0.01, 0.02], 100.0),
+         "attractors_only": group([100.0, 100.0], [0.02, 0.02], 0.0),
+         "control_c_pi2": group([90.0, 90.0], [0.01, 0.01], 50.0),
+         "control_attractors_only": group([100.0, 100.0], [0.01, 0.01], 0.0)}
+    a, b = report.varied_claims(v)
+    assert a["pass"] and b["pass"] and "0.850x" in a["measured"] and "excess +50" in b["measured"]
+    worse = {**v, "c_pi2": group([96.0, 96.0], [0.01, 0.02], 100.0)}  # 0.96x > 0.95x
+    assert not report.varied_claims(worse)[0]["pass"]
+    slower = {**v, "c_pi2": group([80.0, 80.0], [0.03, 0.03], 100.0)}  # cheaper, but a larger window error
+    assert not report.varied_claims(slower)[0]["pass"]
+    flat = {**v, "control_c_pi2": group([90.0, 90.0], [0.01, 0.01], 70.0)}  # excess 30 < 40 N/m
+    assert not report.varied_claims(flat)[1]["pass"]
+    alone = {k: v[k] for k in ("n_eval_draws", "c_pi2")}
+    rows = report.varied_claims(alone)
+    assert [r["pass"] for r in rows] == [False, False] and all("not run" in r["measured"] for r in rows)
 
 
 # 8. bad input

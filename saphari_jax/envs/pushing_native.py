@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from saphari_jax.engine.choice import cpu_threads
 from saphari_jax.envs import pushing, variability
 from saphari_jax.envs._stiffness import DIRS, stiffness_controls
 from saphari_jax.types import Obs
@@ -86,7 +87,7 @@ class NativePushing:
                  nthread: Optional[int] = None):
         self.config = config.validate()
         self.model = native_model(config)
-        self.nthread = int(nthread or os.cpu_count() or 1)
+        self.nthread = int(nthread or cpu_threads())  # the cores this process may run on (taskset, cgroups)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         m = self.model
         qadr, dadr = pushing.pusher_indices(m)

@@ -61,6 +61,7 @@ import numpy as np
 from mujoco import batch as mj_batch
 from mujoco import rollout as mj_rollout
 
+from saphari_jax.engine.choice import cpu_threads
 from saphari_jax.envs.arm.config import N_ARM, ArmConfig, ArmIndices, arm_indices
 from saphari_jax.envs.arm.env import ArmObs
 from saphari_jax.envs.arm.model import impedance_controls, mj_model, native_data
@@ -135,7 +136,7 @@ class NativeArm:
                 "ArmConfig(controller='actuators') or use the MJX backend")
         m = self.model = mj_model(config, sensors=True)
         self.ix = arm_indices(m)
-        self.nthread = int(nthread or os.cpu_count() or 1)
+        self.nthread = int(nthread or cpu_threads())  # the cores this process may run on (taskset, cgroups)
         self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
         d = native_data(m)
         self.state0 = np.empty(mujoco.mj_stateSize(m, _STATE))
