@@ -77,7 +77,7 @@ class PushConfig:
     ablation: bool = setting(True, "also learn every random seed with the stiffness exploration off (attractors "
                              "only: --p-factor 0), same demonstrations, noise and rollouts, to check that C-PI2 "
                              "needs its stiffness learning", kind="bool")
-    n_draws: int = setting(4, "with a varied scene (physics vary_* or perturb_force): scenes drawn per update; "
+    n_draws: int = setting(2, "with a varied scene (physics vary_* or perturb_force): scenes drawn per update; "
                            "every rollout of the update, the reused ones re-run, runs in each and is scored by "
                            "the mean of its costs (common random numbers)", kind="int", lo=1, hi=1000)
     n_eval_draws: int = setting(20, "with a varied scene: fresh scenes the initial and final policies are evaluated "
