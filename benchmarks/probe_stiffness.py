@@ -216,10 +216,15 @@ def randomised(out: Path) -> list[dict]:
                     for t in ("gain", "ext", "vel")}}
             if base is None:
                 base = r
+                # the paper's rule, the velocity term the primary part of eq. (22): w_vel x this makes the window's
+                # velocity term as large as its other running terms together (for the compliant ramp)
+                rule = (r["window_gain"] + r["window_ext"] + r["window_acc"]) / r["window_vel"]
             else:
                 saved = base["window_vel"] - r["window_vel"]
-                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
+                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"]) + (
+                    r["window_acc"] - base["window_acc"])
                 r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None
+            r["rule_w_vel_factor"] = float(rule)
             rows.append(r)
             print(f"probe_stiffness --randomised: {mass:g} kg, K x{a:g}: window |v2 - 0.1| "
                   f"{r['window_speed_err_mean']:.4f} m/s (spread {r['window_speed_err_spread']:.4f}); gain "
@@ -287,11 +292,12 @@ def variability(out: Path, scales: tuple = (1.0, 2.0, 4.0), w_vel: float | None 
         t = np.asarray(res.trace.obs.t[0, 0])
         win = report.phase_masks(t, push.target_window(cfg))["window"]
         wt = {"gain": (float(w.w_gain[0]), "k_eig"), "ext": (float(w.w_ext[0]), "f_ext"),
-              "vel": (float(w.w_vel[0]), "vel_err")}
+              "vel": (float(w.w_vel[0]), "vel_err"), "acc": (float(w.w_acc[0]), "acc")}
         base = None
         for i, a in enumerate(scales):
-            terms = {f"window_{k}": float(wk * np.mean(np.sum(np.asarray(met[key])[i][:, win], axis=1)))
-                     for k, (wk, key) in wt.items()}
+            # each term summed over the window (and the eigenvalues), then averaged over the draws
+            terms = {f"window_{k}": float(wk * np.mean(np.sum(np.asarray(met[key])[i][:, win].reshape(
+                len(t) and np.shape(met[key])[1], -1), axis=1))) for k, (wk, key) in wt.items()}
             v2 = np.asarray(res.trace.obs.xd[i, :, :, 1])
             err = np.mean(np.abs(v2[:, win] - cfg.v_target), axis=1)  # (draws,)
             r = {"family": family, "physics": phys, "stiffness_scale": a, "n_draws": int(err.size),
@@ -299,10 +305,15 @@ def variability(out: Path, scales: tuple = (1.0, 2.0, 4.0), w_vel: float | None 
                  "window_speed_err_spread": float(np.ptp(err)), **terms}
             if base is None:
                 base = r
+                # the paper's rule, the velocity term the primary part of eq. (22): w_vel x this makes the window's
+                # velocity term as large as its other running terms together (for the compliant ramp)
+                rule = (r["window_gain"] + r["window_ext"] + r["window_acc"]) / r["window_vel"]
             else:
                 saved = base["window_vel"] - r["window_vel"]
-                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
+                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"]) + (
+                    r["window_acc"] - base["window_acc"])
                 r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None
+            r["rule_w_vel_factor"] = float(rule)
             rows.append(r)
             print(f"probe_stiffness --variability: {family}, K x{a:g}: window |v2 - 0.1| "
                   f"{r['window_speed_err_mean']:.4f} m/s (spread {r['window_speed_err_spread']:.4f}); pays if w_vel x "
@@ -315,15 +326,31 @@ def variability(out: Path, scales: tuple = (1.0, 2.0, 4.0), w_vel: float | None 
 
 
 def write_variability_md(rows: list, path: Path) -> None:
-    """The family table as markdown: per family and stiffness scale, the window error and the break-even."""
-    lines = ["| draws | K scale | window mean abs(v2 - 0.1), m/s (spread) | break-even w_vel factor |",
-             "| --- | --- | --- | --- |"]
+    """The family table as markdown (`variability_cells`)."""
+    head, cells = variability_cells(rows)
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    lines += ["| " + " | ".join(c) + " |" for c in cells]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def variability_cells(rows: list) -> tuple[list, list]:
+    """(header, rows of cells): per family and stiffness scale, the window error over the draws, the break-even
+    w_vel factor at the paper's weights, the paper's rule's w_vel factor and the break-even left at it (bold:
+    at most BREAK_EVEN_MAX, a candidate for learning)."""
+    def fmt(f):
+        return "never (no saving)" if f is None else f"**{f:.2f}x**" if f <= BREAK_EVEN_MAX else f"{f:.2f}x"
+
+    out = []
     for r in rows:
         be = r.get("break_even_w_vel_factor", "")
-        be = "" if r["stiffness_scale"] == 1.0 else ("never (no saving)" if be is None else f"{be:.2f}")
-        lines.append(f"| {r['family']} | x{r['stiffness_scale']:g} | {r['window_speed_err_mean']:.4f} "
-                     f"({r['window_speed_err_spread']:.4f}) | {be} |")
-    path.write_text("\n".join(lines) + "\n")
+        first = r["stiffness_scale"] == 1.0
+        out.append([r["family"], f"x{r['stiffness_scale']:g}", f"{r['window_speed_err_mean']:.4f}",
+                    f"{r['window_speed_err_spread']:.4f}", "" if first else fmt(be),
+                    f"{r['rule_w_vel_factor']:.2f}x" if first else "",
+                    "" if first or be is None else fmt(be / r["rule_w_vel_factor"])])
+    return (["scenes drawn per rollout", "K scale", "window \\|v₂ − 0.1\\| [m/s], mean over draws", "its spread",
+             "break-even w_vel factor, paper's weights", "paper's rule: w_vel x",
+             "break-even left at the rule's w_vel"], out)
 
 
 def write(rows: list, base: Path) -> None:

@@ -5,7 +5,8 @@
 
 A table sits between `<!-- table:NAME -->` and `<!-- /table -->`; NAME is a function below.
 Its inputs: benchmarks/results/probe_scene*.json (`python -m benchmarks.probe_scene [--grid]`),
-benchmarks/results/probe_stiffness*.json (`python -m benchmarks.probe_stiffness [--scaled | --randomised]`),
+benchmarks/results/probe_stiffness*.json (`python -m benchmarks.probe_stiffness [--scaled | --randomised |
+--variability]`), benchmarks/results/vary/*/ (`bash benchmarks/gpu_run.sh benchmarks/results vary NAME...`),
 benchmarks/results/probe_gpu_preset.json (`python -m benchmarks.probe_gpu_preset`)
 and benchmarks/results/pushing/*/ (`python -m benchmarks.pushing_results`).
 """
@@ -237,6 +238,55 @@ def stiffness_randomised() -> str:
                 "w_vel must grow by this for K scale to pay"], out)
 
 
+def stiffness_variability() -> str:
+    """The scaled ramp in each family of drawn scenes, its break-even w_vel factors (`probe_stiffness_variability.json`)."""
+    from benchmarks.probe_stiffness import variability_cells
+
+    d = _load(RES / "probe_stiffness_variability.json") or {"rows": []}
+    head, cells = variability_cells(d["rows"])
+    return _md(head, cells)
+
+
+VARY = RES / "vary"  # `bash benchmarks/gpu_run.sh benchmarks/results vary NAME...` (benchmarks/vary_runs.json)
+
+
+def _vary_runs() -> dict:
+    """NAME -> metrics.json of each committed varied-scene learning run, in benchmarks/vary_runs.json's order."""
+    names = json.loads((ROOT / "benchmarks" / "vary_runs.json").read_text())
+    return {n: m for n in names if (m := _load(VARY / n / "metrics.json")) is not None}
+
+
+def variability_runs() -> str:
+    """Every claim of each varied-scene learning run, (a) and (b) among them (`benchmarks/results/vary/*`)."""
+    flags = json.loads((ROOT / "benchmarks" / "vary_runs.json").read_text())
+    out = []
+    for name, m in _vary_runs().items():
+        cells = [f"{'**pass**' if c['pass'] else 'fail'}: {c['measured']}" for c in m["claims"]]
+        out.append([name, " ".join(flags[name])] + cells + [f"{m['timing_s']['total_s'] / 60:.0f}"])
+    if not out:
+        return "(no result files: run `bash benchmarks/gpu_run.sh benchmarks/results vary NAME...`)"
+    return _md(["run", "flags", "Fig. 3 window", "Fig. 3 peak", "Fig. 4 force", "cost falls", "(a) needs stiffness",
+                "(b) stiffens where required", "run time [min]"], out)
+
+
+def variability_baselines() -> str:
+    """Final expected cost over the fresh scenes of every learner kind, per run (`benchmarks/results/vary/*`)."""
+    kinds = (("c_pi2", "C-PI2"), ("attractors_only", "attractors only"), ("control_c_pi2", "C-PI2, deterministic scene"),
+             ("control_attractors_only", "attractors only, deterministic scene"))
+    out = []
+    for name, m in _vary_runs().items():
+        v = m["varied_scene"]
+        for key, label in kinds:
+            if key not in v:
+                continue
+            g = v[key]
+            out.append([name, label, f"{np.mean(g['expected_cost_initial']):.4g}", f"{np.mean(g['expected_cost']):.4g}",
+                        f"{np.mean(g['expected_window_speed_err']):.4f}", f"{g['k_rise_window']:+.0f}",
+                        f"{g['k_rise_window_along']:+.0f} / {g['k_rise_window_across']:+.0f}"])
+    return _md(["run", "learners", "expected cost, initial", "expected cost, final", "window \\|v₂ − 0.1\\| [m/s]",
+                "largest eigenvalue's window rise [N/m]", "rise along / across the push [N/m]"], out)
+
+
 def gpu_preset() -> str:
     d = _load(RES / "probe_gpu_preset.json")
     if d is None:
@@ -311,7 +361,8 @@ def durations() -> str:
 
 
 TABLES = {f.__name__: f for f in (durations, gpu_engines, gpu_runs, gpu_preset, scene_choice, scene_grid, claims, phases, no_bypass, sensitivity,
-                                  warm_start, stiffness_probe, stiffness_scaled, stiffness_randomised)}
+                                  warm_start, stiffness_probe, stiffness_scaled, stiffness_randomised,
+                                  stiffness_variability, variability_runs, variability_baselines)}
 BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 
