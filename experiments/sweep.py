@@ -448,9 +448,14 @@ def build_groups(cfg: SweepConfig):
         w = jax.tree.map(stack, *(wts[lab["setting"]] for lab in labs))
         batched = None
         if pc.backend in ("native", "warp"):  # all S_g learners in one mujoco.rollout call (or Warp batch)
-            from saphari_jax.engine.native import make_native_update
+            from saphari_jax.engine import native
 
-            batched = make_native_update(learner, pc.physics_config(), basis, cost, batched=True, engine=pc.backend)
+            if pc.varies:  # every learner in the varied scene (a sweep runs no deterministic control)
+                var = push.variation(pc)._replace(scale=np.ones(len(labs)))
+                batched = native.make_varied_update(learner, pc.physics_config(), basis, cost, var, engine=pc.backend)
+            else:
+                batched = native.make_native_update(learner, pc.physics_config(), basis, cost, batched=True,
+                                                    engine=pc.backend)
         groups.append(parallel.Group(make_update(learner, env, basis, cost), states, w,
                                      [lab["seed"] for lab in labs], labs, batched_update=batched))
     return groups, pc

@@ -25,7 +25,8 @@ REGISTRY: Mapping[str, tuple[str, str | None]] = MappingProxyType({
     "arm": ("saphari_jax.envs.arm", "ArmConfig"),
 })
 # public; loaded on first access
-_SUBMODULES = ("arm", "pushing", "pushing_config", "pushing_native", "pushing_warp", "reaching", "scene", "toy")
+_SUBMODULES = ("arm", "pushing", "pushing_config", "pushing_native", "pushing_warp", "reaching", "scene", "toy",
+               "variability")
 
 
 def names() -> tuple[str, ...]:

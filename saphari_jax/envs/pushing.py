@@ -33,7 +33,7 @@ from saphari_jax._mjx import mjx
 from saphari_jax.envs import scene as scenes
 from saphari_jax.envs import variability
 from saphari_jax.envs.scene import box_centre_map, box_centres, box_pose  # noqa: F401 (public names here too)
-from saphari_jax.envs.pushing_config import X_GOAL, X_START, PushingConfig  # noqa: F401 (public names here too)
+from saphari_jax.envs.pushing_config import STICK_SLIP, X_GOAL, X_START, PushingConfig  # noqa: F401 (public names here too)
 from saphari_jax.types import Action, Env, Obs
 
 ASSET = "pushing.xml"
@@ -81,7 +81,6 @@ def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = N
     return spec
 
 
-STICK_SLIP = "box_stick_slip"  # the actuator that lowers the box's friction once it slides
 
 
 def _stick_slip_actuator(spec: mujoco.MjSpec, config: PushingConfig) -> None:

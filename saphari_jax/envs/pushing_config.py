@@ -8,7 +8,7 @@ import numpy as np
 
 from saphari_jax.config import setting
 from saphari_jax.envs import scene as scenes
-from saphari_jax.envs.variability import VariabilityFields
+from saphari_jax.envs.variability import STICK_SLIP, VariabilityFields  # noqa: F401 (public name here too)
 
 X_START = np.array([-0.5459, -0.0144, 0.0501])  # m, x_t0 of the paper
 X_GOAL = np.array([-0.5087, 0.4232, 0.0501])  # m, x_tN of the paper

@@ -24,8 +24,6 @@ import copy
 import dataclasses
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -38,6 +36,7 @@ TARGETS = ("ee", "box")
 DIRECTIONS = ("across", "along")
 MIN_FRICTION = 1e-5  # MuJoCo's smallest friction coefficient (mjMINMU)
 PERTURB = "perturb"  # the actuator that applies the perturbing force (scene actuator, ctrl in N)
+STICK_SLIP = "box_stick_slip"  # the actuator that lowers the box's friction once it slides (`pushing.mj_spec`)
 FAMILIES = ("vary_friction", "vary_mass", "vary_along", "vary_across", "perturb_force")
 
 
@@ -100,10 +99,10 @@ class VariabilityFields:
 class Draws(NamedTuple):
     """M draws of the scene (leading axis M)."""
 
-    friction: jax.Array  # (M,) the box's friction coefficient
-    mass: jax.Array  # (M,) kg, the box's mass
-    shift: jax.Array  # (M, 3) m, the box's start shift in the world frame
-    force: jax.Array  # (M, N) N, signed size of the perturbing force in each control step (0 outside the pulse)
+    friction: object  # (M,) the box's friction coefficient
+    mass: object  # (M,) kg, the box's mass
+    shift: object  # (M, 3) m, the box's start shift in the world frame
+    force: object  # (M, N) N, signed size of the perturbing force in each control step (0 outside the pulse)
 
 
 def push_frame(x_start, x_goal) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +117,7 @@ def force_direction(cfg, x_start, x_goal) -> np.ndarray:
     return across if cfg.perturb_direction == "across" else along
 
 
-def draw(key: jax.Array, cfg, n: int, window: tuple, x_start, x_goal, scale=1.0, dtype=None) -> Draws:
+def draw(key, cfg, n: int, window: tuple, x_start, x_goal, scale=1.0, dtype=None) -> Draws:
     """`n` draws of `cfg`'s variability (traceable in `key` and `scale`).
 
     Args:
@@ -131,6 +130,9 @@ def draw(key: jax.Array, cfg, n: int, window: tuple, x_start, x_goal, scale=1.0,
       scale: () 1 draws the ranges, 0 the nominal scene every time (a deterministic control
         that shares the compiled program).
     """
+    import jax
+    import jax.numpy as jnp
+
     dtype = dtype or jax.dtypes.canonicalize_dtype(jnp.float64)
     k = jax.random.split(key, 7)
     s = cfg.scene_spec
@@ -211,8 +213,6 @@ def drawn_models(m: mujoco.MjModel, cfg, friction: np.ndarray, mass: np.ndarray)
         mi.body_mass[box] = mass_i
         mi.body_inertia[box] = m.body_inertia[box] * mass_i / s.box_mass
         if cfg.friction_drop > 0:
-            from saphari_jax.envs.pushing import STICK_SLIP
-
             a = mi.actuator(STICK_SLIP).id
             df = cfg.friction_drop * mu * mass_i * 9.81
             mi.actuator_forcerange[a] = [-df, df]

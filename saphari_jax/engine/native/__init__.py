@@ -271,9 +271,9 @@ class Variation(NamedTuple):
 
     n_draws: int  # M, scenes drawn per update
     window: tuple  # s, eq. (24)'s [t_on, t_off] (the perturbing pulse starts inside it)
-    x_start: np.ndarray  # (3,) m, the push's start ...
-    x_goal: np.ndarray  # (3,) m, ... and goal (its direction)
-    scale: np.ndarray  # (S,) per learner: 1 draws the ranges, 0 the nominal scene (a deterministic control)
+    x_start: object  # (3,) m, the push's start ...
+    x_goal: object  # (3,) m, ... and goal (its direction)
+    scale: object  # (S,) per learner: 1 draws the ranges, 0 the nominal scene (a deterministic control)
 
 
 DRAW_SALT = 0x5CE  # folded into an update's key for its scene draws (the learner's own keys stay as they are)
