@@ -216,15 +216,10 @@ def randomised(out: Path) -> list[dict]:
                     for t in ("gain", "ext", "vel")}}
             if base is None:
                 base = r
-                # the paper's rule, the velocity term the primary part of eq. (22): w_vel x this makes the window's
-                # velocity term as large as its other running terms together (for the compliant ramp)
-                rule = (r["window_gain"] + r["window_ext"] + r["window_acc"]) / r["window_vel"]
             else:
                 saved = base["window_vel"] - r["window_vel"]
-                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"]) + (
-                    r["window_acc"] - base["window_acc"])
+                paid = (r["window_gain"] - base["window_gain"]) + (r["window_ext"] - base["window_ext"])
                 r["break_even_w_vel_factor"] = float(paid / saved) if saved > 0 else None
-            r["rule_w_vel_factor"] = float(rule)
             rows.append(r)
             print(f"probe_stiffness --randomised: {mass:g} kg, K x{a:g}: window |v2 - 0.1| "
                   f"{r['window_speed_err_mean']:.4f} m/s (spread {r['window_speed_err_spread']:.4f}); gain "

@@ -199,6 +199,15 @@ def native_batched_rollout(config, basis: Basis, cost: Cost, policy: Optional[Po
     return f
 
 
+def _eval_parts(where: str, config, basis: Basis, cost: Cost, sim, nthread, engine):
+    """(simulator, dtype, one rollout's schedule, one rollout's traced scoring) of a noise-free evaluation."""
+    _n_steps_check(where, config, basis)
+    sim = sim if sim is not None else make_simulator(config, nthread, engine)
+    dtype = _dtype()
+    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
+    return sim, dtype, sched_one, _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
+
+
 def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = None, sim=None,
                      engine: str = "native") -> Callable:
     """Native counterpart of `jit(vmap(lambda th, cp: learn.policy_cost(env, basis, cost, th, cp, key0, trace=True)))`.
@@ -207,11 +216,7 @@ def make_native_eval(config, basis: Basis, cost: Cost, nthread: Optional[int] = 
     for S noise-free CDMPs `theta` and S cost parameter sets, with traces. `sim`: reuse a
     simulator of the same config (e.g. `make_native_update(...).sim`) instead of building one.
     """
-    _n_steps_check("make_native_eval", config, basis)
-    sim = sim if sim is not None else make_simulator(config, nthread, engine)
-    dtype = _dtype()
-    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
-    result_one = _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
+    sim, dtype, sched_one, result_one = _eval_parts("make_native_eval", config, basis, cost, sim, nthread, engine)
 
     @jax.jit
     def schedules(theta):
@@ -384,11 +389,7 @@ def make_varied_eval(config, basis: Basis, cost: Cost, sim=None, nthread: Option
                      engine: str = "native") -> Callable:
     """`evaluate(theta, cost_params, draws) -> (total cost (S, M), RolloutResult (S, M) with traces)`: S
     noise-free CDMPs, each in the M drawn scenes `draws` (leading S, M) of its learner."""
-    _n_steps_check("make_varied_eval", config, basis)
-    sim = sim if sim is not None else make_simulator(config, nthread, engine)
-    dtype = _dtype()
-    sched_one = _schedule_fn(cdmp_policy(basis), config.n_steps, sim.controls, jnp.asarray(sim.x0, dtype), dtype)
-    result_one = _score_fn(cost, config.dt, config.bound, True, sim.obs_type)
+    sim, dtype, sched_one, result_one = _eval_parts("make_varied_eval", config, basis, cost, sim, nthread, engine)
 
     @jax.jit
     def schedules(theta):
