@@ -100,26 +100,28 @@ def test_zero_mean_in_log_space_and_diagonal_std():
 
 
 def test_cpi2_ask_tell_keeps_theta_p_symmetric_spd():
-    basis = make_basis(P, 1.0, 0.01, 0.02)
-    n = basis.psi.shape[0]
-    theta0 = CDMPParams(jax.random.normal(jax.random.key(8), (P, M)), spd(jax.random.key(9)), jnp.asarray(20.0))
-    learner = cpi2(basis, n_rollouts=8, n_reuse=4, noise_model="log_spd")
-    state = learner.init(theta0, hyper(xi_x=0.02, p_factor=0.3, decay=0.99))
-    ask, tell = jax.jit(learner.ask), jax.jit(learner.tell)
-    for it in range(6):
-        params, state = ask(jax.random.key(100 + it), state)
-        k_exec = np.asarray(params.theta_p, np.float64)
-        np.testing.assert_array_equal(params.theta_p, jnp.swapaxes(params.theta_p, -1, -2))
-        assert np.linalg.eigvalsh(k_exec).min() > 0.0
-        np.testing.assert_array_equal(params.theta_p[:, :, [0, P - 1]],
-                                      jnp.broadcast_to(state.theta.theta_p[jnp.array([0, P - 1])], (4, 1, 2, M, M)))
-        # cost: the trace of the executed stiffness, so learning lowers it
-        tr = jnp.trace(params.theta_p[:, 0], axis1=-2, axis2=-1).sum(-1)
-        q = jnp.broadcast_to(tr[:, None] / n, (4, n))
-        state, info = tell(state, params, q, jnp.zeros((4, n)), jnp.zeros(4))
-        tp = state.theta.theta_p
-        np.testing.assert_array_equal(tp, jnp.swapaxes(tp, -1, -2))
-        assert float(jnp.min(jnp.linalg.eigvalsh(tp))) > 0.0
-    assert int(state.n_updates) == 5
-    tr0 = float(jnp.trace(theta0.theta_p, axis1=-2, axis2=-1).sum())
-    assert float(jnp.trace(state.theta.theta_p, axis1=-2, axis2=-1).sum()) < 0.97 * tr0
+    """float32 whatever an earlier test left jax_enable_x64 at (the draws, and so the thresholds, follow it)."""
+    with jax.enable_x64(False):
+        basis = make_basis(P, 1.0, 0.01, 0.02)
+        n = basis.psi.shape[0]
+        theta0 = CDMPParams(jax.random.normal(jax.random.key(8), (P, M)), spd(jax.random.key(9)), jnp.asarray(20.0))
+        learner = cpi2(basis, n_rollouts=8, n_reuse=4, noise_model="log_spd")
+        state = learner.init(theta0, hyper(xi_x=0.02, p_factor=0.3, decay=0.99))
+        ask, tell = jax.jit(learner.ask), jax.jit(learner.tell)
+        for it in range(6):
+            params, state = ask(jax.random.key(100 + it), state)
+            k_exec = np.asarray(params.theta_p, np.float64)
+            np.testing.assert_array_equal(params.theta_p, jnp.swapaxes(params.theta_p, -1, -2))
+            assert np.linalg.eigvalsh(k_exec).min() > 0.0
+            np.testing.assert_array_equal(params.theta_p[:, :, [0, P - 1]],
+                                          jnp.broadcast_to(state.theta.theta_p[jnp.array([0, P - 1])], (4, 1, 2, M, M)))
+            # cost: the trace of the executed stiffness, so learning lowers it
+            tr = jnp.trace(params.theta_p[:, 0], axis1=-2, axis2=-1).sum(-1)
+            q = jnp.broadcast_to(tr[:, None] / n, (4, n))
+            state, info = tell(state, params, q, jnp.zeros((4, n)), jnp.zeros(4))
+            tp = state.theta.theta_p
+            np.testing.assert_array_equal(tp, jnp.swapaxes(tp, -1, -2))
+            assert float(jnp.min(jnp.linalg.eigvalsh(tp))) > 0.0
+        assert int(state.n_updates) == 5
+        tr0 = float(jnp.trace(theta0.theta_p, axis1=-2, axis2=-1).sum())
+        assert float(jnp.trace(state.theta.theta_p, axis1=-2, axis2=-1).sum()) < 0.97 * tr0
