@@ -23,6 +23,7 @@ bench() { python3 -m benchmarks.bench_engines --out "$out" --merge "$@" 2>&1 | g
 if [ "${1:-}" = vary ]; then
   shift
   ncpu=$(nproc); per=$(( ncpu / $# )); i=0
+  [ "$per" -ge 1 ] || { echo "gpu_run.sh vary: $# runs on $ncpu cores; give at most $ncpu names" >&2; exit 2; }
   for name in "$@"; do
     flags=$(python3 -c "import json,sys; print(' '.join(json.load(open('benchmarks/vary_runs.json'))[sys.argv[1]]))" "$name")
     mkdir -p "results/vary"

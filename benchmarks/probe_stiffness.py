@@ -291,8 +291,9 @@ def variability(out: Path, scales: tuple = (1.0, 2.0, 4.0), w_vel: float | None 
         base = None
         for i, a in enumerate(scales):
             # each term summed over the window (and the eigenvalues), then averaged over the draws
-            terms = {f"window_{k}": float(wk * np.mean(np.sum(np.asarray(met[key])[i][:, win].reshape(
-                len(t) and np.shape(met[key])[1], -1), axis=1))) for k, (wk, key) in wt.items()}
+            m_draws = np.shape(met["vel_err"])[1]
+            terms = {f"window_{k}": float(wk * np.mean(np.sum(np.asarray(met[key])[i][:, win].reshape(m_draws, -1),
+                                                              axis=1))) for k, (wk, key) in wt.items()}
             v2 = np.asarray(res.trace.obs.xd[i, :, :, 1])
             err = np.mean(np.abs(v2[:, win] - cfg.v_target), axis=1)  # (draws,)
             r = {"family": family, "physics": phys, "stiffness_scale": a, "n_draws": int(err.size),

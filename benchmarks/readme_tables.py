@@ -271,6 +271,8 @@ def variability_runs() -> str:
 
 def variability_baselines() -> str:
     """Final expected cost over the fresh scenes of every learner kind, per run (`benchmarks/results/vary/*`)."""
+    if not _vary_runs():
+        return "(no result files: run `bash benchmarks/gpu_run.sh benchmarks/results vary NAME...`)"
     kinds = (("c_pi2", "C-PI2"), ("attractors_only", "attractors only"), ("control_c_pi2", "C-PI2, deterministic scene"),
              ("control_attractors_only", "attractors only, deterministic scene"))
     out = []

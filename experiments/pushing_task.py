@@ -37,7 +37,8 @@ BOX_TOL = 0.01  # m
 # what a push run writes into its folder (glob patterns; per-seed figures end in _seed<N>.png)
 SWEEP = dict(sweep=True)  # a sweep axis: the value lives in the learner's arrays (no recompile)
 K_DEFAULT, SIGMA_DEFAULT = 10, 5  # rollouts per update, and of them reused from the previous update
-NOISE_CHOICES = ("psd", "sym_proj", "log_spd")  # saphari_jax.noise.NOISE_MODELS
+NOISE_CHOICES = ("psd", "sym_proj", "log_spd")  # saphari_jax.noise.NOISE_MODELS (not imported here: no JAX)
+VARIED_ONLY = ("n_draws", "n_eval_draws", "control")  # the fields a scene that does not vary never reads
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,8 +136,13 @@ class PushConfig:
         return config.from_dict(cls, d, "PushConfig fields")
 
     def to_dict(self) -> dict:
+        """The fields as JSON values; a scene that does not vary leaves out the fields only a varied one reads
+        (`VARIED_ONLY`), so its config, and a folder's record of it, are what they were without them."""
         d = dataclasses.asdict(self)
         d["seeds"] = list(self.seeds)
+        if not self.varies:
+            for k in VARIED_ONLY:
+                d.pop(k)
         return d
 
     def validate(self) -> "PushConfig":
@@ -169,8 +175,6 @@ class PushConfig:
         if self.varies and self.backend == "mjx":
             config.refuse("backend", self.backend, "native, warp or auto with a varied scene (physics vary_* or "
                           "perturb_force: its drawn models run in MuJoCo C or MuJoCo Warp)")
-        if self.varies and self.robot != "pusher":
-            config.refuse("robot", self.robot, "'pusher' with a varied scene")
         if self.backend == "warp" and self.physics.get("controller", "actuators") != "actuators":
             config.refuse("physics.controller", self.physics["controller"], "'actuators' on backend 'warp'")
         return self

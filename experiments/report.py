@@ -233,9 +233,13 @@ def claims(init: dict, final: dict, cost0, cost1, ablation: dict | None = None, 
         rows.append({"claim": "Fig. 4 (arm): the estimated external joint torques |T_ext| are reduced (mean over "
                               "the rollout)",
                      "measured": f"{t0:.2f} -> {t1:.2f} N m", "pass": bool(t1 < t0)})
+    where = ""
+    if varied is not None:  # the expected costs over the fresh scenes, as the learning curve ends
+        c0, c1 = np.asarray(varied["c_pi2"]["expected_cost_initial"]), np.asarray(varied["c_pi2"]["expected_cost"])
+        where = f" (expected costs over {varied['n_eval_draws']} fresh scenes)"
     rows.append({"claim": "C-PI2 lowers the cost for every random seed (learning curve)",
                  "measured": "cost ratio initial/final per random seed: "
-                             + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)),
+                             + ", ".join(f"{a / b:.2f}" for a, b in zip(c0, c1)) + where,
                  "pass": bool(np.all(c1 < c0))})
     if varied is not None:
         return rows + varied_claims(varied)
@@ -296,7 +300,8 @@ def varied_claims(v: dict) -> list[dict]:
          f"{v['n_eval_draws']} fresh scenes <= {ABLATION_COST_RATIO}x the attractor-only learners' (same seeds, "
          "noise, rollouts and scenes) and its window error no worse (means over random seeds)")
     if "attractors_only" not in v:
-        rows = [{"claim": a, "measured": "not run (ablation off)", "pass": False}]
+        rows = [{"claim": a, "measured": "not run (no attractor-only twins: ablation off, or no stiffness "
+                                         "exploration to switch off)", "pass": False}]
     else:
         c, t = v["c_pi2"], v["attractors_only"]
         r = float(np.mean(c["expected_cost"]) / np.mean(t["expected_cost"]))
@@ -311,7 +316,7 @@ def varied_claims(v: dict) -> list[dict]:
                  "pass": bool(r <= ABLATION_COST_RATIO and e1 <= ea)}]
     b = ("(b) under per-rollout variability the robot raises its stiffness where the task requires it: the largest "
          f"stiffness eigenvalue's rise in eq. (24)'s window exceeds the same learners' in the deterministic scene "
-         f"by >= {K_EXCESS_MIN:.0f} N/m (the control's rise is the exploration noise's drift)")
+         f"by >= {K_EXCESS_MIN:.0f} N/m (under the paper's PSD noise that rise is the noise's drift)")
     if "control_c_pi2" not in v:
         rows.append({"claim": b, "measured": "not run (control off)", "pass": False})
         return rows
@@ -465,7 +470,8 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
                                             axis=-1).tolist()
     init["box_vs_demo"] = [0.0] * s
     init["cost"], final["cost"] = np.asarray(c0).tolist(), np.asarray(c1).tolist()
-    # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts
+    # the learning curve: noise-free cost of the policy learned from `rollouts` rollouts (in a varied scene: its
+    # mean over each update's drawn scenes, and at the end over the fresh ones)
     n_tells = cfg.n_tells
     curve = np.full((s, n_tells + 1), np.nan)
     rolls = np.zeros(n_tells + 1)
@@ -473,7 +479,7 @@ def write_push(out, cfg, window, rows, c0, r0, c1, r1, timing, per_seed: bool = 
         i = cfg.seeds.index(r["seed"])
         curve[i, r["tell"] - 1] = r["cost"]
         rolls[r["tell"] - 1] = r["rollouts"]
-    curve[:, -1], rolls[-1] = c1, cfg.total_rollouts
+    curve[:, -1], rolls[-1] = (c1 if varied is None else varied["c_pi2"]["expected_cost"]), cfg.total_rollouts
     ratio = np.asarray(c0) / np.asarray(c1)
     # flag learned policies that stopped pushing the box (bypass detector)
     skipped = [seed for seed, a, b in zip(cfg.seeds, init["box_travel"], final["box_travel"]) if b < 0.5 * a]

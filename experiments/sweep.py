@@ -476,6 +476,11 @@ def run(cfg: SweepConfig, out: str, resume: bool = False, progress: bool = True,
     notes = []  # lines printed once the folder is accepted (a refusal stays one line)
     if cfg.base.get("backend", "auto") == "auto":  # sharding over devices or processes needs MJX
         sharded = distributed or (cpu_devices or 1) > 1
+        if sharded and cfg.push_config().varies:
+            raise inputs.InputError(f"sweep: {'--distributed' if distributed else '--cpu-devices'} shards the sweep "
+                                    "over JAX devices (MJX), which runs no varied scene; a varied sweep runs "
+                                    "unsharded on native or warp (drop the flag, or the vary_* and perturb_force "
+                                    "physics)")
         if sharded:
             backend = "mjx"
         else:

@@ -125,3 +125,11 @@ def test_cpi2_ask_tell_keeps_theta_p_symmetric_spd():
         assert int(state.n_updates) == 5
         tr0 = float(jnp.trace(theta0.theta_p, axis1=-2, axis2=-1).sum())
         assert float(jnp.trace(state.theta.theta_p, axis1=-2, axis2=-1).sum()) < 0.97 * tr0
+
+
+def test_push_config_offers_every_noise_model():
+    """`PushConfig.noise_model`'s choices are the learner's models (declared apart: the config imports no JAX)."""
+    from experiments.pushing_task import NOISE_CHOICES
+    from saphari_jax.noise import NOISE_MODELS
+
+    assert NOISE_CHOICES == NOISE_MODELS

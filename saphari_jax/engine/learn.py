@@ -120,16 +120,17 @@ def ask_batch(learner: CPI2, state: CPI2State, key: jax.Array, evaluate: bool):
 CHUNK_ROWS = 1 << 18
 
 
-def _chunked(f: Callable, max_rows: int) -> Callable:
-    """`jax.vmap(f)` over the learner axis; on a GPU in chunks of learners whose rollouts x steps stay
-    within `max_rows` (`jax.lax.map` with a batch size: the same values, a bounded batch per call)."""
+def _chunked(f: Callable, max_rows: int, obs_arg: int = 3) -> Callable:
+    """`jax.vmap(f)` over the learner axis; on a GPU in chunks of learners whose rows (the first two axes
+    after the learner's of argument `obs_arg`, e.g. rollouts x steps) stay within `max_rows`
+    (`jax.lax.map` with a batch size: the same values, a bounded batch per call)."""
     batched = jax.vmap(f)
 
     def g(*args):
         if jax.default_backend() == "cpu":
             return batched(*args)
         s = jax.tree.leaves(args)[0].shape[0]
-        rows = max(int(a.shape[1] * a.shape[2]) for a in jax.tree.leaves(args[3]) if a.ndim >= 3)  # obs (S, n, N, ...)
+        rows = max(int(a.shape[1] * a.shape[2]) for a in jax.tree.leaves(args[obs_arg]) if a.ndim >= 3)
         size = max(1, min(s, max_rows // max(rows, 1)))
         return batched(*args) if size >= s else jax.lax.map(lambda a: f(*a), args, batch_size=size)
 

@@ -81,8 +81,6 @@ def mj_spec(config: PushingConfig = PushingConfig(), path: Path | str | None = N
     return spec
 
 
-
-
 def _stick_slip_actuator(spec: mujoco.MjSpec, config: PushingConfig) -> None:
     """Adds the stick-slip force on the box along x2: +c v2 clipped to +-dF (`finish_model` sets c).
 

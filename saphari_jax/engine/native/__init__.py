@@ -282,6 +282,7 @@ class Variation(NamedTuple):
 
 
 DRAW_SALT = 0x5CE  # folded into an update's key for its scene draws (the learner's own keys stay as they are)
+REUSE_SALT = 0x5EED  # ... and for the re-run reused rollouts' keys (unused by a CDMP, never one of ask's)
 
 
 def draws_fn(config, var: Variation, dtype) -> Callable:
@@ -294,10 +295,11 @@ def draws_fn(config, var: Variation, dtype) -> Callable:
     return f
 
 
-def _mean_over_draws(res: RolloutResult, axis: int) -> RolloutResult:
+def _mean_over_draws(res: RolloutResult, axis: int, varied=True) -> RolloutResult:
     """A rollout's result averaged over its drawn scenes (`axis`): costs and metrics their mean, diverged if
-    any draw diverged."""
-    mean = lambda a: jnp.mean(a, axis=axis)  # noqa: E731
+    any draw diverged. `varied` False (a deterministic control's M copies of one scene): the first copy, so
+    the result is the plain run's to the last bit whatever M."""
+    mean = lambda a: jnp.where(varied, jnp.mean(a, axis=axis), jnp.take(a, 0, axis=axis))  # noqa: E731
     return RolloutResult(q=mean(res.q), ctrl=mean(res.ctrl), phi=mean(res.phi),
                          metrics={k: mean(v) for k, v in res.metrics.items()},
                          diverged=jnp.any(res.diverged, axis=axis), trace=None)
@@ -362,24 +364,26 @@ def make_varied_update(learner: CPI2, config, basis: Basis, cost: Cost, var: Var
         buf = state.buffer
         old = CDMPParams(buf.theta_x, buf.theta_p, jnp.broadcast_to(state.theta.kappa_v, (sigma,)))
         full = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), old, batch)
-        keys = jnp.concatenate([jax.random.split(jax.random.fold_in(key, 1), sigma), keys])
+        keys = jnp.concatenate([jax.random.split(jax.random.fold_in(key, REUSE_SALT), sigma), keys])
         return params, state, sched_b(full, keys), draw(jax.random.fold_in(key, DRAW_SALT), scale)
 
-    def tell_one(state, params, cost_params, obs, sched):
+    def tell_one(state, params, cost_params, obs, sched, scale):
         per = jax.vmap(jax.vmap(score_one, in_axes=(None, 0, None)), in_axes=(None, 0, 0))
-        res = _mean_over_draws(per(cost_params, obs, sched), 1)  # (R,) rollouts: [reused, new, noise-free]
+        res = _mean_over_draws(per(cost_params, obs, sched), 1, scale != 0)  # (R,): [reused, new, noise-free]
         buf = state.buffer._replace(q=res.q[:sigma], ctrl=res.ctrl[:sigma], phi=res.phi[:sigma])
         rest = jax.tree.map(lambda a: a[sigma:], res)
         return learn.tell_batch(learner, state._replace(buffer=buf), params, rest, evaluate)
 
     ask = jax.jit(jax.vmap(ask_one))
-    tell = jax.jit(jax.vmap(tell_one))
+    # on a GPU in chunks of learners (`learn._chunked`: cuSOLVER's batched eigh has a limit); obs (S, R, M, N, ...):
+    # rows R x M, each of N steps
+    tell = jax.jit(learn._chunked(tell_one, max(1, learn.CHUNK_ROWS // config.n_steps)))
     scale = jnp.asarray(var.scale, dtype)
 
     def update(state, cost_params, key):
         params, state, sched, draws = ask(state, key, scale)
         _check(False, sched.asym)
-        return tell(state, params, cost_params, _observe_drawn(sim, sched, draws, dtype, var.scale), sched)
+        return tell(state, params, cost_params, _observe_drawn(sim, sched, draws, dtype, var.scale), sched, scale)
 
     update.sim = sim
     return update
@@ -397,11 +401,15 @@ def make_varied_eval(config, basis: Basis, cost: Cost, sim=None, nthread: Option
         keys = jax.random.split(jax.random.key(0), theta.kappa_v.shape[0])[:, None]
         return jax.vmap(jax.vmap(sched_one))(params, keys)  # (S, 1, ...)
 
+    def per_learner(cost_params, obs, sched):
+        res = jax.vmap(result_one, in_axes=(None, 0, None))(cost_params, obs, sched)  # over the M scenes
+        return learn.total_cost(res), res
+
+    chunked = learn._chunked(per_learner, learn.CHUNK_ROWS, obs_arg=1)  # obs (S, M, N, ...): rows M x N
+
     @jax.jit
     def results(cost_params, obs, sched):
-        one = jax.vmap(result_one, in_axes=(None, 0, None))  # over the M scenes
-        res = jax.vmap(one)(cost_params, jax.tree.map(lambda a: a[:, 0], obs), jax.tree.map(lambda a: a[:, 0], sched))
-        return learn.total_cost(res), res
+        return chunked(cost_params, jax.tree.map(lambda a: a[:, 0], obs), jax.tree.map(lambda a: a[:, 0], sched))
 
     def evaluate(theta: CDMPParams, cost_params, draws):
         sched = schedules(theta)
