@@ -277,10 +277,14 @@ def variability_baselines() -> str:
              ("control_attractors_only", "attractors only, deterministic scene"))
     out = []
     for name, m in _vary_runs().items():
-        v = m["varied_scene"]
+        v, c = m["varied_scene"], m["config"]
         for key, label in kinds:
             if key not in v:
                 continue
+            if key == "c_pi2" and c["xi_x"] == 0:
+                label = "stiffness only (ξ_x = 0)"
+            elif key == "c_pi2" and c["p_factor"] == 0:
+                label = f"attractors only, stiffness constant at {c['kappa_init']:g} N/m"
             g = v[key]
             out.append([name, label, f"{np.mean(g['expected_cost_initial']):.4g}", f"{np.mean(g['expected_cost']):.4g}",
                         f"{np.mean(g['expected_window_speed_err']):.4f}", f"{g['k_rise_window']:+.0f}",
