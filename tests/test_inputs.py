@@ -722,11 +722,11 @@ def test_ctrl_c_while_the_modules_load(delay, tmp_path):
 
 
 def test_importing_the_package_leaves_ctrl_c_alone():
-    """A program importing saphari_jax keeps Python's own KeyboardInterrupt (the child starts with SIGINT at its
-    default, as from a terminal: a shell's background job inherits it ignored, and Python then keeps it so)."""
-    code = "import signal, saphari_jax; assert signal.getsignal(signal.SIGINT) is signal.default_int_handler"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    """A program importing saphari_jax keeps Python's own KeyboardInterrupt (set first, as a terminal's Python
+    has it: a shell's background job starts with SIGINT ignored, and Python then keeps it so)."""
+    code = ("import signal; signal.signal(signal.SIGINT, signal.default_int_handler); import saphari_jax; "
+            "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
 
 
