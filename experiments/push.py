@@ -283,4 +283,4 @@ def varied_evaluation(cfg: PushConfig, basis, cost, sim):
     keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(EVAL_KEY), s))(seeds)
     draws = draw(keys, jax.numpy.asarray(var.scale, basis.h.dtype))
     evaluate = native.make_varied_eval(pcfg, basis, cost, sim=sim)
-    return lambda theta, w: jax.device_get(evaluate(theta, w, draws))
+    return lambda theta, w: jax.device_get(evaluate(theta, w, draws, var.scale))

@@ -391,8 +391,9 @@ def make_varied_update(learner: CPI2, config, basis: Basis, cost: Cost, var: Var
 
 def make_varied_eval(config, basis: Basis, cost: Cost, sim=None, nthread: Optional[int] = None,
                      engine: str = "native") -> Callable:
-    """`evaluate(theta, cost_params, draws) -> (total cost (S, M), RolloutResult (S, M) with traces)`: S
-    noise-free CDMPs, each in the M drawn scenes `draws` (leading S, M) of its learner."""
+    """`evaluate(theta, cost_params, draws, scale=None) -> (total cost (S, M), RolloutResult (S, M) with
+    traces)`: S noise-free CDMPs, each in the M drawn scenes `draws` (leading S, M) of its learner; `scale`
+    (S,) as `_observe_drawn`'s (a learner with 0 sees the nominal scene, simulated once)."""
     sim, dtype, sched_one, result_one = _eval_parts("make_varied_eval", config, basis, cost, sim, nthread, engine)
 
     @jax.jit
@@ -411,10 +412,10 @@ def make_varied_eval(config, basis: Basis, cost: Cost, sim=None, nthread: Option
     def results(cost_params, obs, sched):
         return chunked(cost_params, jax.tree.map(lambda a: a[:, 0], obs), jax.tree.map(lambda a: a[:, 0], sched))
 
-    def evaluate(theta: CDMPParams, cost_params, draws):
+    def evaluate(theta: CDMPParams, cost_params, draws, scale=None):
         sched = schedules(theta)
         _check(False, sched.asym)
-        return results(cost_params, _observe_drawn(sim, sched, draws, dtype), sched)
+        return results(cost_params, _observe_drawn(sim, sched, draws, dtype, scale), sched)
 
     evaluate.sim = sim
     return evaluate
