@@ -160,23 +160,18 @@ def draw(key, cfg, n: int, window: tuple, x_start, x_goal, scale=1.0, dtype=None
 
 
 def add_perturbation(spec: mujoco.MjSpec, cfg, x_start, x_goal) -> None:
-    """Adds the `PERTURB` actuator (ctrl = force in N) along `force_direction` on the end-effector's slides or
-    the box's dofs, as a fixed tendon; a no-op when `perturb_force` is off."""
+    """Adds the `PERTURB` actuator (ctrl = force in N) along `force_direction`: on a fixed tendon over the
+    end-effector's or the upright box's slides, or on the free box's joint with a world-frame gear; a no-op
+    when `perturb_force` is off."""
     if tuple(cfg.perturb_force) == (0.0, 0.0):
         return
     u = force_direction(cfg, x_start, x_goal)
-    t = spec.add_tendon(name=PERTURB)
-    if cfg.perturb_on == "ee":
-        joints = [f"pusher_x{i}" for i in (1, 2)]
-    elif cfg.box_joint == "upright":
-        joints = ["box_x1", "box_x2"]
-    else:
-        joints = None  # the free joint: a joint actuator with a world-frame gear
-    if joints is None:
+    if cfg.perturb_on == "box" and cfg.box_joint == "free":
         a = spec.add_actuator(name=PERTURB, trntype=mujoco.mjtTrn.mjTRN_JOINT, target="box")
         a.gear = [u[0], u[1], 0.0, 0.0, 0.0, 0.0]
-        spec.delete(t)
     else:
+        joints = ["pusher_x1", "pusher_x2"] if cfg.perturb_on == "ee" else ["box_x1", "box_x2"]
+        t = spec.add_tendon(name=PERTURB)
         for j, c in zip(joints, u[:2]):
             if c != 0.0:
                 t.wrap_joint(j, float(c))
